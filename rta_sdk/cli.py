@@ -1,0 +1,115 @@
+"""The ``rta`` command. The library never reads sys.argv; only this module does."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from ._version import __version__
+from .errors import ConfigError, RtaError
+
+
+def _cmd_config_check(args: argparse.Namespace) -> int:
+    from .config import load_config, to_toml
+
+    try:
+        cfg = load_config(args.file if str(args.file).endswith(".toml") else _read(args.file))
+    except ConfigError as exc:
+        print(f"{args.file}: {len(exc.problems)} problem(s)", file=sys.stderr)
+        for p in exc.problems:
+            print(f"  - {p}", file=sys.stderr)
+        return 2
+    print(f"# {args.file}: valid; resolved configuration:")
+    print(to_toml(cfg.to_dict()), end="")
+    return 0
+
+
+def _read(path: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return fh.read()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+
+
+def _cmd_config_default(args: argparse.Namespace) -> int:
+    from .config import default_config_text
+
+    print(default_config_text(), end="")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    res = run_demo(strategy=args.strategy, surrogate=args.surrogate, seed=args.seed)
+    if args.json:
+        print(json.dumps(res.summary, indent=2))
+        return 0
+    print(f"rta demo: strategy={args.strategy} surrogate={args.surrogate} seed={args.seed}")
+    print("decision timeline (events, switches, faults):")
+    for line in res.timeline:
+        print("  " + line)
+    print("summary:")
+    for k, v in res.summary.items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .config import STRATEGIES
+
+    p = argparse.ArgumentParser(
+        prog="rta", description="rta-sdk: Dynamic Simplex runtime assurance"
+    )
+    p.add_argument("--version", action="version", version=f"rta-sdk {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="run the built-in drive through the real arbiter")
+    d.add_argument("--strategy", default="dynamic-simplex", choices=STRATEGIES)
+    d.add_argument("--surrogate", default="onnx", choices=("onnx", "table"))
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--json", action="store_true", help="print only the summary as JSON")
+    d.set_defaults(func=_cmd_demo)
+
+    c = sub.add_parser("config", help="check or print configuration")
+    csub = c.add_subparsers(dest="config_command", required=True)
+    chk = csub.add_parser("check", help="validate a TOML config and print it resolved")
+    chk.add_argument("file")
+    chk.set_defaults(func=_cmd_config_check)
+    dft = csub.add_parser("default", help="print the documented default config")
+    dft.set_defaults(func=_cmd_config_default)
+
+    for name, mod in (("train", "rta_sdk.surrogate.train_cli"),):
+        try:
+            import importlib
+
+            importlib.import_module(mod).add_parser(sub)
+        except ImportError:
+            tp = sub.add_parser(name, help=f"({name}: install the extra)")
+            tp.set_defaults(func=lambda a, n=name: _missing(n))
+    return p
+
+
+def _missing(name: str) -> int:
+    print(f"rta {name}: its extra is not installed: pip install 'rta-sdk[{name}]'", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc: int = args.func(args)
+        return rc
+    except RtaError as exc:
+        print(f"rta: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

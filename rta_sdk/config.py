@@ -1,0 +1,467 @@
+"""Typed, validated configuration.
+
+TOML at the edge, frozen dataclasses inside. :func:`load_config` rejects unknown keys with
+their dotted path and the allowed names, checks types, ranges and cross-field rules, and
+reports every problem at once in a :class:`~rta_sdk.errors.ConfigError`. Units are in the
+field names (``_ms``, ``_s``, ``_mps``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+
+from .errors import ConfigError
+from .schema import FeatureSchema, av_schema
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+STRATEGIES = (
+    "dynamic-simplex",
+    "simplex",
+    "greedy-simplex",
+    "performant-only",
+    "safety-only",
+    "d-myopic",
+    "nd-myopic",
+    "d-nonmyopic",
+    "nd-nonmyopic",
+)
+StrategyName = Literal[
+    "dynamic-simplex",
+    "simplex",
+    "greedy-simplex",
+    "performant-only",
+    "safety-only",
+    "d-myopic",
+    "nd-myopic",
+    "d-nonmyopic",
+    "nd-nonmyopic",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    id: str
+    role: Literal["performant", "intermediate", "safety"]
+    max_speed_mps: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RewardConfig:
+    """Weights of R = a1*lp - a2*lf [- a3*lc on reverse switches] (SPEC section 2)."""
+
+    a1: float = 1.0
+    a2: float = 1.0
+    a3: float = 0.5
+    max_switches: int = 10  # m_s: most switches possible in the planning horizon
+
+
+@dataclass(frozen=True, slots=True)
+class EventsConfig:
+    """Event detection: what counts as a change (noise below these never makes an event)."""
+
+    weather_step: float = 5.0  # change of any temporal feature since the last event [feature units]
+    traffic_level_edges: list[float] = field(default_factory=lambda: [2.5, 5.5])
+    traffic_hysteresis: float = 0.5  # [traffic units] beyond an edge before the level changes
+    monitor_events: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class ForbidRule:
+    """Reverse switches are forbidden where ``feature`` takes one of ``values``."""
+
+    feature: str
+    values: list[float]
+
+
+def _default_forbid() -> list[ForbidRule]:
+    # Proxies for intersections / roundabouts / lane changes on the inferred AV labels:
+    # traffic signs present (signalised junctions) and the highest curvature class.
+    return [ForbidRule("traffic_signs", [1.0]), ForbidRule("road_curvature", [2.0])]
+
+
+@dataclass(frozen=True, slots=True)
+class SwitchingConfig:
+    domain_rules: bool = True
+    forbid: list[ForbidRule] = field(default_factory=_default_forbid)
+    handover_speed_mps: float = 10.0
+    warmup_s: float = 1.0
+    handover_timeout_s: float = 30.0
+    forward_decel_mps2: float = 3.0
+    forward_speed_cap_mps: float | None = None
+    startup_hold_s: float = 0.0  # the authors' code: 5 s without controller selection
+    initial_controller: str = ""  # empty: the first (performant) controller
+
+
+@dataclass(frozen=True, slots=True)
+class PlanningConfig:
+    budget_ms: float = 20.0  # total compute per reverse decision
+    max_iterations: int = 500
+    slice_ms: float = 2.0  # planning done inside one step(), after the forward decision
+    c_uct: float = math.sqrt(2.0)
+    gamma: float = 0.9
+    time_discount_tau_s: float | None = None  # gamma**(duration/tau) instead of per step
+    horizon_scenes: int = 3
+    tau_q_s: float = 20.0
+    max_depth: int = 16
+    default_segment_m: float = 50.0
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class InputConfig:
+    name: str
+    max_age_ms: float
+    safety_relevant: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class MonitorsConfig:
+    unknown_policy: Literal["fail-closed", "ignore"] = "fail-closed"
+    warning_forces_switch: bool = False
+    inputs: list[InputConfig] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class SurrogateConfig:
+    kind: Literal["onnx", "table"] = "onnx"
+    models_dir: str = ""  # empty: the models shipped with the SDK
+    out_of_domain: Literal["fail-closed", "warn"] = "fail-closed"
+
+
+@dataclass(frozen=True, slots=True)
+class RecordsConfig:
+    path: str = ""  # empty: no records file
+    flush: Literal["every", "interval"] = "every"
+    flush_interval_ms: float = 1000.0
+    every_step: bool = False  # also record steps without event, switch or fault
+
+
+@dataclass(frozen=True, slots=True)
+class RouteSegment:
+    length_m: float
+    features: dict[str, float]
+
+
+def _default_controllers() -> list[ControllerConfig]:
+    return [
+        ControllerConfig("performant", "performant", 8.0),
+        ControllerConfig("safety", "safety", 5.0),
+    ]
+
+
+@dataclass(frozen=True, slots=True)
+class RtaConfig:
+    strategy: StrategyName = "dynamic-simplex"
+    controllers: list[ControllerConfig] = field(default_factory=_default_controllers)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    events: EventsConfig = field(default_factory=EventsConfig)
+    switching: SwitchingConfig = field(default_factory=SwitchingConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    monitors: MonitorsConfig = field(default_factory=MonitorsConfig)
+    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
+    records: RecordsConfig = field(default_factory=RecordsConfig)
+    route: list[RouteSegment] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = _strip_none(dataclasses.asdict(self))
+        return out
+
+    def digest(self) -> str:
+        """sha256 of the canonical JSON of the resolved config (goes into decision records)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+def _strip_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _strip_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_strip_none(v) for v in value]
+    return value
+
+
+T = TypeVar("T")
+
+
+def _type_name(tp: Any) -> str:
+    if tp is type(None):
+        return "none"
+    if get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(tp: Any, value: Any, path: str, errors: list[str]) -> Any:
+    origin = get_origin(tp)
+    if origin is typing.Union or origin is types.UnionType:
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(args[0], value, path, errors)
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed:
+            errors.append(f"{path}: {value!r} is not allowed; allowed values: {list(allowed)}")
+        return value
+    if origin is list:
+        (item,) = get_args(tp)
+        if not isinstance(value, list):
+            errors.append(f"{path}: expected a list, got {type(value).__name__}")
+            return []
+        return [_convert(item, v, f"{path}[{i}]", errors) for i, v in enumerate(value)]
+    if origin is dict:
+        _, vt = get_args(tp)
+        if not isinstance(value, Mapping):
+            errors.append(f"{path}: expected a table, got {type(value).__name__}")
+            return {}
+        return {str(k): _convert(vt, v, f"{path}.{k}", errors) for k, v in value.items()}
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _build(tp, value, path, errors)
+    if tp is bool:
+        if not isinstance(value, bool):
+            errors.append(f"{path}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            errors.append(f"{path}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            errors.append(f"{path}: expected a number, got {value!r}")
+            return value
+        if not math.isfinite(float(value)):
+            errors.append(f"{path}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            errors.append(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"config type {tp!r} not supported")  # programming error, not user input
+
+
+def _build(cls: type[T], data: Any, path: str, errors: list[str]) -> T:
+    where = path or "<root>"
+    if not isinstance(data, Mapping):
+        errors.append(f"{where}: expected a table, got {type(data).__name__}")
+        return cls()
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    for key in unknown:
+        p = f"{path}.{key}" if path else key
+        errors.append(f"{p}: unknown key; allowed names: {sorted(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        p = f"{path}.{name}" if path else name
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], p, errors)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            errors.append(f"{p}: missing required key")
+    try:
+        return cls(**kwargs)
+    except TypeError:
+        return cls() if not errors else _placeholder(cls)
+
+
+def _placeholder(cls: type[T]) -> T:
+    try:
+        return cls()
+    except TypeError:
+        return typing.cast(T, None)
+
+
+def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
+    errs: list[str] = []
+    ctrls = cfg.controllers
+    if len(ctrls) < 2:
+        errs.append("controllers: at least two controllers are required (performant ... safety)")
+    ids = [c.id for c in ctrls]
+    if len(set(ids)) != len(ids):
+        errs.append(f"controllers: duplicate ids {ids}")
+    if ctrls and ctrls[-1].role != "safety":
+        errs.append("controllers: the last controller must have role 'safety'")
+    if ctrls and ctrls[0].role != "performant":
+        errs.append("controllers: the first controller must have role 'performant'")
+    for i, c in enumerate(ctrls[1:-1], start=1):
+        if c.role != "intermediate":
+            errs.append(f"controllers[{i}].role: inner rungs must be 'intermediate'")
+    for i, c in enumerate(ctrls):
+        if not c.id:
+            errs.append(f"controllers[{i}].id: must not be empty")
+        if c.max_speed_mps is not None and c.max_speed_mps <= 0:
+            errs.append(f"controllers[{i}].max_speed_mps: must be > 0")
+    r = cfg.reward
+    for name in ("a1", "a2", "a3"):
+        if getattr(r, name) < 0:
+            errs.append(f"reward.{name}: must be >= 0")
+    if r.max_switches < 1:
+        errs.append("reward.max_switches: must be >= 1")
+    e = cfg.events
+    if e.weather_step <= 0:
+        errs.append("events.weather_step: must be > 0")
+    if e.traffic_hysteresis < 0:
+        errs.append("events.traffic_hysteresis: must be >= 0")
+    if list(e.traffic_level_edges) != sorted(e.traffic_level_edges):
+        errs.append("events.traffic_level_edges: must be increasing")
+    s = cfg.switching
+    for i, rule in enumerate(s.forbid):
+        if rule.feature not in schema:
+            errs.append(
+                f"switching.forbid[{i}].feature: {rule.feature!r} is not in the schema; "
+                f"allowed names: {list(schema.names)}"
+            )
+    for name in ("handover_speed_mps", "handover_timeout_s", "forward_decel_mps2"):
+        if getattr(s, name) <= 0:
+            errs.append(f"switching.{name}: must be > 0")
+    if s.initial_controller and s.initial_controller not in ids:
+        errs.append(
+            f"switching.initial_controller: {s.initial_controller!r} is not a controller id; "
+            f"allowed values: {ids}"
+        )
+    for name in ("warmup_s", "startup_hold_s"):
+        if getattr(s, name) < 0:
+            errs.append(f"switching.{name}: must be >= 0")
+    p = cfg.planning
+    if p.budget_ms <= 0:
+        errs.append("planning.budget_ms: must be > 0")
+    if p.slice_ms <= 0:
+        errs.append("planning.slice_ms: must be > 0")
+    if p.max_iterations < 1:
+        errs.append("planning.max_iterations: must be >= 1")
+    if not 0 < p.gamma <= 1:
+        errs.append("planning.gamma: must be in (0, 1]")
+    if p.c_uct < 0:
+        errs.append("planning.c_uct: must be >= 0")
+    if p.horizon_scenes < 1:
+        errs.append("planning.horizon_scenes: must be >= 1")
+    if p.tau_q_s <= 0:
+        errs.append("planning.tau_q_s: must be > 0")
+    if p.max_depth < 1:
+        errs.append("planning.max_depth: must be >= 1")
+    if p.default_segment_m <= 0:
+        errs.append("planning.default_segment_m: must be > 0")
+    if p.time_discount_tau_s is not None and p.time_discount_tau_s <= 0:
+        errs.append("planning.time_discount_tau_s: must be > 0")
+    for i, inp in enumerate(cfg.monitors.inputs):
+        if inp.max_age_ms <= 0:
+            errs.append(f"monitors.inputs[{i}].max_age_ms: must be > 0")
+    if cfg.records.flush_interval_ms <= 0:
+        errs.append("records.flush_interval_ms: must be > 0")
+    for i, seg in enumerate(cfg.route):
+        if seg.length_m <= 0:
+            errs.append(f"route[{i}].length_m: must be > 0")
+        for name, value in seg.features.items():
+            if name not in schema:
+                errs.append(
+                    f"route[{i}].features.{name}: not in the schema; "
+                    f"allowed names: {list(schema.names)}"
+                )
+            else:
+                prob = schema[name].problem(value)
+                if prob:
+                    errs.append(f"route[{i}].features.{prob}")
+    return errs
+
+
+def config_from_dict(data: Mapping[str, Any], schema: FeatureSchema | None = None) -> RtaConfig:
+    """Build and validate a config from a plain mapping (parsed TOML)."""
+    errors: list[str] = []
+    cfg = _build(RtaConfig, data, "", errors)
+    if not errors:
+        errors.extend(_validate(cfg, schema or av_schema()))
+    if errors:
+        raise ConfigError(errors)
+    return cfg
+
+
+def load_config(
+    source: str | Path | Mapping[str, Any] | None = None,
+    schema: FeatureSchema | None = None,
+) -> RtaConfig:
+    """Load a config from a TOML file path, a TOML string, a mapping, or the default (None)."""
+    if source is None:
+        return config_from_dict({}, schema)
+    if isinstance(source, Mapping):
+        return config_from_dict(source, schema)
+    text: str
+    origin: str
+    if isinstance(source, Path) or (
+        isinstance(source, str) and "\n" not in source and source.endswith(".toml")
+    ):
+        path = Path(source)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        origin = str(path)
+    else:
+        text, origin = str(source), "<string>"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML ({exc})") from exc
+    return config_from_dict(data, schema)
+
+
+def default_config_text() -> str:
+    """The documented default config (``rta config default``)."""
+    from importlib import resources
+
+    return resources.files("rta_sdk").joinpath("data/default.toml").read_text(encoding="utf-8")
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """Render a resolved config mapping as TOML (the subset our configs use)."""
+    lines: list[str] = []
+
+    def scalar(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + " }"
+        raise TypeError(type(v))
+
+    def is_table_list(v: Any) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    def emit(prefix: str, table: Mapping[str, Any]) -> None:
+        def nested(k: str, v: Any) -> bool:
+            return (isinstance(v, dict) and k != "features") or is_table_list(v)
+
+        simple = {k: v for k, v in table.items() if not nested(k, v)}
+        for k, v in simple.items():
+            lines.append(f"{k} = {scalar(v)}")
+        for k, v in table.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict) and k != "features":
+                lines.append("")
+                lines.append(f"[{name}]")
+                emit(name, v)
+            elif is_table_list(v):
+                for item in v:
+                    lines.append("")
+                    lines.append(f"[[{name}]]")
+                    emit(name, item)
+
+    emit("", data)
+    return "\n".join(lines).strip() + "\n"

@@ -1,0 +1,145 @@
+"""Feature schema: the named structural, temporal, traffic and failure features of a state.
+
+The schema is what makes the SDK generic: the arbiter, the surrogate and the planner speak
+of features by name, and the autonomous-vehicle schema (:func:`av_schema`) is only the
+default. It matches the columns of the Dynamic Simplex authors' CARLA data
+(``historical_segments.csv``): four scene labels, four weather values, three camera flags.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+from .errors import ConfigError
+
+
+class FeatureKind(str, Enum):
+    """Role of a feature in the SMDP state (SPEC section 2)."""
+
+    STRUCTURAL = "structural"  # w^s: known a priori for the route ahead
+    TEMPORAL = "temporal"  # w^q: weather, unknown in the future
+    TRAFFIC = "traffic"  # d: traffic density
+    FAILURE = "failure"  # phi_i in {0, 1}
+
+
+@dataclass(frozen=True, slots=True)
+class Feature:
+    """One named feature with its unit and valid range [low, high]."""
+
+    name: str
+    kind: FeatureKind
+    low: float
+    high: float
+    unit: str = ""
+    integer: bool = False
+    description: str = ""
+
+    def problem(self, value: object) -> str | None:
+        """Why ``value`` is not valid for this feature, or None."""
+        if isinstance(value, bool) and self.kind is not FeatureKind.FAILURE:
+            return f"{self.name}: expected a number, got a bool"
+        if not isinstance(value, (int, float)):
+            return f"{self.name}: expected a number, got {type(value).__name__}"
+        v = float(value)
+        if not math.isfinite(v):
+            return f"{self.name}: not a finite number ({v})"
+        if v < self.low or v > self.high:
+            return f"{self.name}: {v:g} outside [{self.low:g}, {self.high:g}] {self.unit}".rstrip()
+        if self.integer and v != int(v):
+            return f"{self.name}: {v:g} is not an integer"
+        return None
+
+
+class FeatureSchema:
+    """An ordered set of features, grouped by kind."""
+
+    __slots__ = ("_by_name", "failure", "features", "structural", "temporal", "traffic")
+
+    def __init__(self, features: Iterable[Feature]) -> None:
+        self.features: tuple[Feature, ...] = tuple(features)
+        self._by_name = {f.name: f for f in self.features}
+        if len(self._by_name) != len(self.features):
+            raise ConfigError("schema: duplicate feature names")
+        self.structural = tuple(f.name for f in self.features if f.kind is FeatureKind.STRUCTURAL)
+        self.temporal = tuple(f.name for f in self.features if f.kind is FeatureKind.TEMPORAL)
+        traffic = [f.name for f in self.features if f.kind is FeatureKind.TRAFFIC]
+        if len(traffic) > 1:
+            raise ConfigError("schema: at most one traffic feature is allowed")
+        self.traffic: str | None = traffic[0] if traffic else None
+        self.failure = tuple(f.name for f in self.features if f.kind is FeatureKind.FAILURE)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._by_name)
+
+    def __getitem__(self, name: str) -> Feature:
+        return self._by_name[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._by_name
+
+    def problems(self, values: Mapping[str, object]) -> list[str]:
+        """Every reason ``values`` is not a complete, valid assignment of this schema."""
+        out: list[str] = []
+        for f in self.features:
+            if f.name not in values:
+                out.append(f"{f.name}: missing")
+                continue
+            p = f.problem(values[f.name])
+            if p:
+                out.append(p)
+        extra = sorted(set(values) - set(self._by_name))
+        if extra:
+            out.append(f"unknown features {extra}; allowed: {list(self._by_name)}")
+        return out
+
+    def vector(
+        self, values: Mapping[str, float], order: Sequence[str] | None = None
+    ) -> list[float]:
+        return [float(values[n]) for n in (order or self.names)]
+
+    def to_dict(self) -> list[dict[str, object]]:
+        return [
+            {
+                "name": f.name,
+                "kind": f.kind.value,
+                "low": f.low,
+                "high": f.high,
+                "unit": f.unit,
+                "integer": f.integer,
+            }
+            for f in self.features
+        ]
+
+
+def av_schema() -> FeatureSchema:
+    """The autonomous-vehicle schema of the authors' CARLA data.
+
+    The four scene labels are columns 0-3 of ``historical_segments.csv``. The paper lists
+    road type, road curvature, presence of traffic signs and traffic density in that order;
+    the authors' code never names them, so the mapping is inferred (see docs/architecture.md).
+    """
+    s, t, d, f = (
+        FeatureKind.STRUCTURAL,
+        FeatureKind.TEMPORAL,
+        FeatureKind.TRAFFIC,
+        FeatureKind.FAILURE,
+    )
+    return FeatureSchema(
+        [
+            Feature("road_type", s, 0, 4, "code", True, "scene label 0 (inferred: road type)"),
+            Feature("road_curvature", s, 0, 2, "code", True, "scene label 1 (inferred)"),
+            Feature("traffic_signs", s, 0, 1, "flag", True, "scene label 2 (inferred)"),
+            Feature("traffic_density", d, 0, 10, "level", False, "scene label 3 (inferred)"),
+            Feature("cloudiness", t, 0, 100, "%"),
+            Feature("precipitation", t, 0, 100, "%"),
+            Feature("precipitation_deposits", t, 0, 100, "%"),
+            Feature("sun_altitude", t, -90, 90, "deg"),
+            Feature("camera_center_failed", f, 0, 1, "flag", True),
+            Feature("camera_left_failed", f, 0, 1, "flag", True),
+            Feature("camera_right_failed", f, 0, 1, "flag", True),
+        ]
+    )

@@ -1,0 +1,120 @@
+"""``rta train``: build the shipped models, and evaluate them on any CSV."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from typing import Any
+
+import numpy as np
+
+
+def add_parser(sub: Any) -> None:
+    t = sub.add_parser("train", help="train surrogate and generative models, or evaluate them")
+    tsub = t.add_subparsers(dest="train_command", required=True)
+    s = tsub.add_parser("surrogate", help="train the surrogate models (extra: train)")
+    s.add_argument("--data", required=True, help="the authors' 17-column segment CSV")
+    s.add_argument("--out", default="models")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--folds", type=int, default=5)
+    s.set_defaults(func=_cmd_train)
+    e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
+    e.add_argument("--data", required=True)
+    e.add_argument("--models", default=None, help="models directory (default: shipped)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import train_surrogate
+
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        tqdm = None
+    total = 2 * args.folds + 2
+    bar = tqdm(total=total, desc="training", file=sys.stderr) if tqdm else None
+
+    def progress(msg: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(msg)
+            bar.update(1)
+
+    cmd = "rta train surrogate " + " ".join(
+        shlex.quote(x)
+        for x in (
+            "--data",
+            args.data,
+            "--out",
+            args.out,
+            "--seed",
+            str(args.seed),
+            "--folds",
+            str(args.folds),
+        )
+    )
+    res = train_surrogate(
+        args.data, args.out, seed=args.seed, folds=args.folds, command=cmd, progress=progress
+    )
+    if bar is not None:
+        bar.close()
+    print(f"wrote {res.out_dir}/surrogate.onnx and {res.out_dir}/manifest.json")
+    _print_metrics(res.manifest["surrogate"]["metrics_cv"])
+    return 0
+
+
+def evaluate(data: str, models: str | None) -> dict[str, Any]:
+    from .data import read_segments
+    from .metrics import collision_metrics, speed_metrics
+    from .onnx import OnnxSurrogate
+
+    table = read_segments(data)
+    sur = OnnxSurrogate.load(models)
+    speed, col, dom = sur.predict(table.X)
+    out: dict[str, Any] = {}
+    for k, cid in enumerate(sur.controller_ids):
+        ys, yc = table.speed[:, k], table.collision[:, k]
+        out[cid] = {
+            "speed": speed_metrics(ys, speed[:, k], float(np.mean(ys))),
+            "collision": collision_metrics(yc, col[:, k], float(np.mean(yc))),
+        }
+    out["_data"] = {
+        "file": table.path,
+        "sha256": table.sha256,
+        "rows": len(ys),
+        "in_domain_share": float(np.mean(dom)),
+        "model_sha256": sur.digest,
+        "baseline": "the mean of this file (an optimistic baseline)",
+    }
+    return out
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    print(
+        f"{'controller':<12} {'speed MAE':>10} {'(base)':>8} {'Brier':>8} {'(base)':>8} "
+        f"{'logloss':>8} {'(base)':>8} {'AUC':>6} {'ECE':>6}"
+    )
+    for cid, v in m.items():
+        if cid.startswith("_"):
+            continue
+        s, c = v["speed"], v["collision"]
+        print(
+            f"{cid:<12} {s['mae']:>10.4f} {s['mae_baseline']:>8.4f} {c['brier']:>8.4f} "
+            f"{c['brier_baseline']:>8.4f} {c['log_loss']:>8.4f} {c['log_loss_baseline']:>8.4f} "
+            f"{c['auc']:>6.3f} {c['ece']:>6.4f}"
+        )
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    res = evaluate(args.data, args.models)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(
+            f"{res['_data']['file']}: {res['_data']['rows']} rows, "
+            f"{100 * res['_data']['in_domain_share']:.1f} % inside the training support"
+        )
+        _print_metrics(res)
+    return 0

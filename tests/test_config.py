@@ -1,0 +1,94 @@
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from rta_sdk import ConfigError, load_config
+from rta_sdk.cli import main
+from rta_sdk.config import RtaConfig, config_from_dict, default_config_text, to_toml
+
+
+def test_default_config_text_is_the_default() -> None:
+    assert load_config(default_config_text()) == RtaConfig()
+
+
+def test_resolved_toml_round_trips() -> None:
+    cfg = load_config({"strategy": "greedy-simplex", "reward": {"a3": 0.25}})
+    assert load_config(to_toml(cfg.to_dict())) == cfg
+
+
+def test_unknown_key_names_path_and_allowed() -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_config({"reward": {"a4": 1.0}})
+    (p,) = ei.value.problems
+    assert p.startswith("reward.a4: unknown key; allowed names: ['a1', 'a2', 'a3', 'max_switches']")
+
+
+def test_bad_literal_lists_allowed_values() -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_config({"strategy": "fancy"})
+    assert "strategy: 'fancy' is not allowed; allowed values: ['dynamic-simplex'" in str(ei.value)
+
+
+def test_every_problem_reported_at_once() -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_config({"reward": {"a1": "x"}, "planning": {"budget_ms": True}, "nope": 1})
+    probs = ei.value.problems
+    assert len(probs) == 3
+    assert any(p.startswith("planning.budget_ms: expected a number") for p in probs)
+
+
+def test_cross_field_rules() -> None:
+    with pytest.raises(ConfigError) as ei:
+        config_from_dict(
+            {
+                "controllers": [{"id": "a", "role": "safety"}, {"id": "a", "role": "performant"}],
+                "planning": {"budget_ms": 0.0},
+                "switching": {"forbid": [{"feature": "colour", "values": [1.0]}]},
+            }
+        )
+    text = str(ei.value)
+    assert "controllers: duplicate ids" in text
+    assert "the last controller must have role 'safety'" in text
+    assert "planning.budget_ms: must be > 0" in text
+    assert "switching.forbid[0].feature: 'colour' is not in the schema" in text
+
+
+def test_three_controller_ladder_is_valid() -> None:
+    cfg = load_config(
+        {
+            "controllers": [
+                {"id": "lbc", "role": "performant"},
+                {"id": "cautious", "role": "intermediate"},
+                {"id": "stop", "role": "safety"},
+            ]
+        }
+    )
+    assert [c.id for c in cfg.controllers] == ["lbc", "cautious", "stop"]
+
+
+def test_nan_rejected() -> None:
+    with pytest.raises(ConfigError, match=r"reward\.a1: expected a finite number"):
+        load_config({"reward": {"a1": math.nan}})
+
+
+def test_cli_config_check_ok_and_bad(tmp_path, capsys) -> None:
+    good = tmp_path / "good.toml"
+    good.write_text('strategy = "simplex"\n')
+    assert main(["config", "check", str(good)]) == 0
+    out = capsys.readouterr().out
+    assert 'strategy = "simplex"' in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text('strategy = "x"\n[reward]\nb = 1\n')
+    assert main(["config", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "2 problem(s)" in err and "reward.b: unknown key" in err and "Traceback" not in err
+    missing = tmp_path / "missing.toml"
+    assert main(["config", "check", str(missing)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_cli_config_default(capsys) -> None:
+    assert main(["config", "default"]) == 0
+    assert load_config(capsys.readouterr().out) == RtaConfig()
