@@ -60,7 +60,9 @@ def build_surrogate(config: RtaConfig) -> Surrogate:
     from .surrogate.onnx import OnnxSurrogate
 
     return OnnxSurrogate.load(
-        config.surrogate.models_dir or None, controllers=[c.id for c in config.controllers]
+        config.surrogate.models_dir or None,
+        controllers=[c.id for c in config.controllers],
+        performance_scale=config.surrogate.performance_scale,
     )
 
 
@@ -151,6 +153,10 @@ class Arbiter:
     @property
     def active(self) -> str:
         return self.controllers[self._switching.active].id
+
+    @property
+    def surrogate(self) -> Surrogate | None:
+        return self._surrogate
 
     @property
     def switch_count(self) -> int:

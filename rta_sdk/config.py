@@ -140,6 +140,8 @@ class SurrogateConfig:
     kind: Literal["onnx", "table"] = "onnx"
     models_dir: str = ""  # empty: the models shipped with the SDK
     out_of_domain: Literal["fail-closed", "warn"] = "fail-closed"
+    # lambda^p on one speed scale for all controllers, or each normalised by its own maximum
+    performance_scale: Literal["common", "per-controller"] = "common"
 
 
 @dataclass(frozen=True, slots=True)

@@ -67,7 +67,9 @@ def run_demo(
     t, speed = 0.0, 0.0
     decisions: list[Decision] = []
     timeline: list[str] = []
-    vmax = {c.id: (c.max_speed_mps or 8.0) for c in cfg.controllers}
+    from .planning.ds_planner import speeds_for_performance
+
+    vmax = dict(zip([c.id for c in cfg.controllers], speeds_for_performance(cfg, arb.surrogate)))
     ids = [c.id for c in cfg.controllers]
     next_weather = 20.0
     while seg < len(cfg.route) and t <= max_time_s:

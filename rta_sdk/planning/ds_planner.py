@@ -16,8 +16,20 @@ from ..schema import FeatureSchema
 from ..surrogate import Surrogate
 from ..types import PlannerAdvice, State, Verdict
 from .ds_model import DynamicSimplexSMDP, FeatureNames, PlanState, ScoreFn, Segment
-from .generative import GenerativeModels, ParametricGenerativeModels
+from .generative import ParametricGenerativeModels
 from .mcts import MCTS
+
+
+def speeds_for_performance(config: RtaConfig, surrogate: object) -> tuple[float, ...]:
+    """Speed [m/s] a performance score of 1 stands for, per controller.
+
+    A surrogate on a common speed scale says so with ``speed_scale_mps``; otherwise each
+    controller's ``max_speed_mps`` (the authors' code: normalised speed x 8 m/s).
+    """
+    common = float(getattr(surrogate, "speed_scale_mps", 0.0) or 0.0)
+    if common > 0:
+        return tuple(common for _ in config.controllers)
+    return tuple(c.max_speed_mps or 8.0 for c in config.controllers)
 
 
 class DynamicSimplexPlanner:
@@ -27,7 +39,7 @@ class DynamicSimplexPlanner:
         schema: FeatureSchema,
         surrogate: Surrogate,
         *,
-        generative: GenerativeModels | None = None,
+        generative: ParametricGenerativeModels | None = None,
         clock: Clock = SYSTEM_CLOCK,
     ) -> None:
         self.config = config
@@ -40,7 +52,7 @@ class DynamicSimplexPlanner:
             Segment(tuple(float(seg.features.get(n, 0.0)) for n in schema.structural), seg.length_m)
             for seg in config.route
         )
-        self._vmax = tuple(c.max_speed_mps or 8.0 for c in config.controllers)
+        self._vmax = speeds_for_performance(config, surrogate)
         self._mcts: MCTS[PlanState, int] | None = None
         self._ahead: tuple[Segment, ...] = ()
         self._iterations = 0
@@ -73,8 +85,8 @@ class DynamicSimplexPlanner:
         ps = PlanState(
             scene=0,
             remaining_m=max(float(remaining), 0.0),
-            temporal=root.temporal,
-            traffic=root.traffic,
+            temporal=self.scores.snap(root.temporal),
+            traffic=float(round(root.traffic)),
             controller=root.controller,
             failures=root.failures,
             alarm=alarm,

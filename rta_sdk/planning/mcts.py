@@ -130,9 +130,9 @@ class MCTS(Generic[S, A]):
         if self._root is not None:
             k = self._key(state)
             for (_, ck), child in self._root.children.items():
-                if ck == k and child.actions == acts:
+                # the same key can follow several actions: keep the most-visited subtree
+                if ck == k and child.actions == acts and (new is None or child.n > new.n):
                     new, reused = child, True
-                    break
         self._root = new if new is not None else _Node(acts)
         self._root_state = state
         return reused
@@ -259,6 +259,10 @@ class MCTS(Generic[S, A]):
 
     def _rollout_value(self, state: S, depth: int) -> float:
         model, rng = self.model, self.rng
+        fast = getattr(model, "rollout", None)
+        if self._rollout is None and fast is not None:
+            # the model's own loop for the random default policy (same transitions)
+            return float(fast(state, depth, self.max_depth, self.gamma, self._tau, rng))
         total: float = 0.0
         disc: float = 1.0
         while depth < self.max_depth:

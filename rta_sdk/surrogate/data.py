@@ -21,6 +21,8 @@ FEATURE_COLUMNS = tuple(range(11))
 # per controller in ladder order: (speed column, collision column)
 TARGET_COLUMNS = ((11, 12), (13, 14))
 CONTROLLER_NAMES = ("performant (LBC)", "safety (CARLA autopilot)")
+# speed [m/s] that a normalised speed of 1 stands for, per controller (shared/data/README.md)
+SPEED_MAX_MPS = (5.89, 3.72)
 
 
 class DataError(RtaError, ValueError):

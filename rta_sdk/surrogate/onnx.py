@@ -75,6 +75,7 @@ class OnnxSurrogate:
         *,
         schema: FeatureSchema | None = None,
         controllers: Sequence[str] | None = None,
+        performance_scale: str = "common",
     ) -> None:
         import onnxruntime as ort
 
@@ -96,6 +97,18 @@ class OnnxSurrogate:
                 f"the ladder has {len(controllers)} {list(controllers)}"
             )
         self.controller_ids = ctrls
+        vmax = [float(c.get("speed_max_mps", 1.0)) for c in spec.get("controllers", [])]
+        self.speed_scale_mps = max(vmax) if vmax else 1.0
+        if performance_scale == "common":
+            # each controller's speed is normalised by its own maximum in the data; put them
+            # on one scale (the fastest controller's maximum) so that lambda^p compares speeds
+            self._perf_factor = np.asarray([v / self.speed_scale_mps for v in vmax])
+        elif performance_scale == "per-controller":
+            self._perf_factor = np.ones(len(vmax))
+            self.speed_scale_mps = 0.0
+        else:
+            raise ValueError("performance_scale must be 'common' or 'per-controller'")
+        self.speed_max_mps = tuple(vmax)
         so = ort.SessionOptions()
         so.intra_op_num_threads = 1
         so.inter_op_num_threads = 1
@@ -132,9 +145,12 @@ class OnnxSurrogate:
         *,
         schema: FeatureSchema | None = None,
         controllers: Sequence[str] | None = None,
+        performance_scale: str = "common",
     ) -> OnnxSurrogate:
         d, manifest = load_manifest(models_dir)
-        return OnnxSurrogate(d, manifest, schema=schema, controllers=controllers)
+        return OnnxSurrogate(
+            d, manifest, schema=schema, controllers=controllers, performance_scale=performance_scale
+        )
 
     @property
     def n_controllers(self) -> int:
@@ -152,7 +168,11 @@ class OnnxSurrogate:
         return np.asarray(ok, dtype=bool)
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Batched: speeds [N, K], collision probabilities [N, K], in-domain flags [N]."""
+        """Batched: performance [N, K], collision probabilities [N, K], in-domain flags [N].
+
+        Performance is the normalised speed, on the common scale unless the surrogate was
+        loaded with ``performance_scale="per-controller"`` (the authors' as-coded choice).
+        """
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != len(self._names):
             raise ModelInputError(f"expected shape [N, {len(self._names)}], got {list(X.shape)}")
@@ -161,7 +181,7 @@ class OnnxSurrogate:
             raise ModelInputError(f"non-finite input in {bad}")
         res = self._session.run(self._outs, {self._in: X.astype(np.float32)})
         k = self._k
-        speed = np.clip(np.hstack(res[:k]).astype(np.float64), 0.0, 1.0)
+        speed = np.clip(np.hstack(res[:k]).astype(np.float64), 0.0, 1.0) * self._perf_factor
         col = np.clip(np.hstack(res[k:]).astype(np.float64), 0.0, 1.0)
         return speed, col, self.in_domain(X)
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import require
 from ..schema import av_schema
-from .data import CONTROLLER_NAMES, SegmentTable, read_segments, sha256_file
+from .data import CONTROLLER_NAMES, SPEED_MAX_MPS, SegmentTable, read_segments, sha256_file
 from .metrics import collision_metrics, speed_metrics
 
 OPSET = 17
@@ -264,7 +264,8 @@ def train_surrogate(
                 for head in ("speed", "collision")
             },
             "controllers": [
-                {"id": cid, "source": CONTROLLER_NAMES[k]} for k, cid in enumerate(CONTROLLER_IDS)
+                {"id": cid, "source": CONTROLLER_NAMES[k], "speed_max_mps": SPEED_MAX_MPS[k]}
+                for k, cid in enumerate(CONTROLLER_IDS)
             ],
             "schema": schema.to_dict(),
             "domain": {

@@ -71,7 +71,7 @@ def evaluate(data: str, models: str | None) -> dict[str, Any]:
     from .onnx import OnnxSurrogate
 
     table = read_segments(data)
-    sur = OnnxSurrogate.load(models)
+    sur = OnnxSurrogate.load(models, performance_scale="per-controller")
     speed, col, dom = sur.predict(table.X)
     out: dict[str, Any] = {}
     for k, cid in enumerate(sur.controller_ids):
