@@ -107,8 +107,20 @@ class Arbiter:
         self._planner = planner
         if planner is None and self.strategy.reverse == "planner" and self._surrogate is not None:
             from .planning.ds_planner import DynamicSimplexPlanner
+            from .planning.generative import ParametricGenerativeModels, load_generative
 
-            self._planner = DynamicSimplexPlanner(cfg, self.schema, self._surrogate, clock=clock)
+            try:
+                gen = (
+                    load_generative(cfg.surrogate.models_dir or None)
+                    if cfg.surrogate.kind == "onnx"
+                    else ParametricGenerativeModels()
+                )
+                self._planner = DynamicSimplexPlanner(
+                    cfg, self.schema, self._surrogate, generative=gen, clock=clock
+                )
+            except (ModelLoadError, RtaError, OSError) as exc:
+                # no planner: reverse decisions fail closed (stay on the safety side)
+                self.model_error = str(exc)
         self._checks = tuple(checks)
         self._bank = monitors
         self._freshness = FreshnessMonitor(cfg.monitors.inputs) if cfg.monitors.inputs else None

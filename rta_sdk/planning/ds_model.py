@@ -75,14 +75,63 @@ class ScoreFn:
     discretised planning state: scene, weather snapped to the grid, integer traffic,
     failures (with the alarm folded into the alarmed component)."""
 
-    __slots__ = ("_cache", "_grid", "_names", "_surrogate", "calls")
+    __slots__ = ("_batch", "_cache", "_grid", "_levels", "_names", "_order", "_surrogate", "calls")
 
-    def __init__(self, surrogate: object, feature_names: FeatureNames, grid: float = 5.0) -> None:
+    def __init__(
+        self,
+        surrogate: object,
+        feature_names: FeatureNames,
+        grid: float = 5.0,
+        traffic_levels: Sequence[float] = tuple(float(x) for x in range(11)),
+    ) -> None:
         self._surrogate = surrogate
         self._names = feature_names
         self._grid = grid
         self._cache: dict[Hashable, tuple[tuple[float, float], ...]] = {}
         self.calls = 0
+        self._levels = tuple(traffic_levels)
+        # a surrogate with batched predict() fills a block of neighbours per miss: the
+        # weather grid point and its +-1 step neighbours, every traffic level
+        self._batch = getattr(surrogate, "predict", None)
+        schema = getattr(surrogate, "schema", None)
+        self._order: tuple[str, ...] = tuple(schema.names) if schema is not None else ()
+        if not self._order:
+            self._batch = None
+
+    def _fill_block(
+        self, seg: Segment, temporal: tuple[float, ...], failures: tuple[int, ...]
+    ) -> None:
+        import itertools
+
+        g = self._grid
+        n = self._names
+        base: dict[str, float] = dict(zip(n.structural, seg.structural))
+        base.update(zip(n.failure, (float(f) for f in failures)))
+        moves = [(-g, 0.0, g) if i < 3 else (0.0,) for i in range(len(temporal))]
+        keys = []
+        rows = []
+        for dw in itertools.product(*moves):
+            w = tuple(v + d for v, d in zip(temporal, dw))
+            if any(v < 0.0 or v > 100.0 for v in w[:3]):
+                continue
+            for lv in self._levels:
+                k = (seg.structural, w, lv, failures)
+                if k in self._cache:
+                    continue
+                feats = dict(base)
+                feats.update(zip(n.temporal, w))
+                if n.traffic:
+                    feats[n.traffic] = lv
+                keys.append(k)
+                rows.append([feats[name] for name in self._order])
+        if not rows:
+            return
+        self.calls += 1
+        perf, col, _ = self._batch(np.asarray(rows, dtype=np.float64))  # type: ignore[misc]
+        for i, k in enumerate(keys):
+            self._cache[k] = tuple(
+                (float(perf[i, j]), float(col[i, j])) for j in range(perf.shape[1])
+            )
 
     @property
     def table(self) -> dict[Hashable, tuple[tuple[float, float], ...]]:
@@ -103,6 +152,11 @@ class ScoreFn:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
+        if self._batch is not None:
+            self._fill_block(seg, temporal, failures)
+            hit = self._cache.get(key)
+            if hit is not None:
+                return hit
         n = self._names
         feats: dict[str, float] = dict(zip(n.structural, seg.structural))
         feats.update(zip(n.temporal, self.snap(temporal)))

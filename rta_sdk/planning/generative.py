@@ -24,6 +24,8 @@ from typing import Protocol
 
 import numpy as np
 
+from ..errors import ModelLoadError
+
 
 class GenerativeModels(Protocol):
     def weather_step(
@@ -59,6 +61,7 @@ class ParametricGenerativeModels:
     weibull_scale_s: float = 3.6e6  # 1000 h: a documented prior, no failure data exist
     alarm_base_rate_per_s: float = 1.0 / 120.0
     alarm_mean_duration_s: float = 5.0
+    occlusion_decay: float = 50.0  # c in exp(-min(cloudiness, 100 - precipitation) / c)
     tunnel_road_types: tuple[float, ...] = field(default_factory=tuple)
     source: str = "parametric defaults (docs/planner.md)"
 
@@ -89,7 +92,7 @@ class ParametricGenerativeModels:
             return 0.0
         cloud = temporal[0] if temporal else 0.0
         rain = temporal[1] if len(temporal) > 1 else 0.0
-        return self.alarm_base_rate_per_s * math.exp(-min(cloud, 100.0 - rain) / 50.0)
+        return self.alarm_base_rate_per_s * math.exp(-min(cloud, 100.0 - rain) / self.occlusion_decay)
 
     def monitor_change_time(
         self,
@@ -105,7 +108,10 @@ class ParametricGenerativeModels:
 
     @staticmethod
     def from_json(path: str | Path) -> ParametricGenerativeModels:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ModelLoadError(f"{path}: unreadable generative models ({exc})") from exc
         p = data.get("parameters", data)
         return ParametricGenerativeModels(
             weather_step_size=float(p.get("weather_step_size", 5.0)),
@@ -113,6 +119,23 @@ class ParametricGenerativeModels:
             weibull_scale_s=float(p.get("weibull_scale_s", 3.6e6)),
             alarm_base_rate_per_s=float(p.get("alarm_base_rate_per_s", 1.0 / 120.0)),
             alarm_mean_duration_s=float(p.get("alarm_mean_duration_s", 5.0)),
+            occlusion_decay=float(p.get("occlusion_decay", 50.0)),
             tunnel_road_types=tuple(float(x) for x in p.get("tunnel_road_types", ())),
             source=str(path),
         )
+
+
+def load_generative(models_dir: str | Path | None = None) -> ParametricGenerativeModels:
+    """The shipped generative models, verified against the manifest's sha256.
+
+    No ``generative`` entry in the manifest: the documented parametric defaults.
+    """
+    from ..surrogate.onnx import load_manifest, verify_file
+
+    d, manifest = load_manifest(models_dir)
+    entry = manifest.get("generative")
+    if not isinstance(entry, dict):
+        return ParametricGenerativeModels()
+    path = d / str(entry.get("file", ""))
+    verify_file(path, str(entry.get("sha256", "")))
+    return ParametricGenerativeModels.from_json(path)

@@ -133,6 +133,9 @@ class OnnxSurrogate:
         self._lo = np.asarray(dom.get("min", [-np.inf] * len(feats)), dtype=np.float64)
         self._hi = np.asarray(dom.get("max", [np.inf] * len(feats)), dtype=np.float64)
         self._labels = {tuple(int(v) for v in x) for x in dom.get("scene_labels_seen", [])}
+        self._lo_list = [float(v) for v in self._lo]
+        self._hi_list = [float(v) for v in self._hi]
+        self._perf_list = [float(v) for v in self._perf_factor]
         self._k = len(ctrls)
         self._digest = str(spec["sha256"])
         self.path = path
@@ -186,12 +189,23 @@ class OnnxSurrogate:
         return speed, col, self.in_domain(X)
 
     def score(self, features: Mapping[str, float]) -> tuple[Scores, ...]:
+        """One state (the forward path): a lean single-row version of :meth:`predict`."""
         try:
             row = [float(features[n]) for n in self._names]
         except KeyError as exc:
             raise ModelInputError(f"feature {exc.args[0]!r} missing") from None
         if not all(math.isfinite(v) for v in row):
             raise ModelInputError("non-finite input")
-        speed, col, dom = self.predict(np.asarray([row]))
-        d = bool(dom[0])
-        return tuple(Scores(float(speed[0, j]), float(col[0, j]), d) for j in range(self._k))
+        res = self._session.run(self._outs, {self._in: np.array([row], dtype=np.float32)})
+        lo, hi = self._lo_list, self._hi_list
+        d = all(lo[i] <= v <= hi[i] for i, v in enumerate(row))
+        if d and self._labels:
+            d = (int(row[0]), int(row[1]), int(row[2]), int(row[3])) in self._labels
+        k = self._k
+        f = self._perf_list
+        out = []
+        for j in range(k):
+            sp = min(max(float(res[j][0, 0]), 0.0), 1.0) * f[j]
+            c = min(max(float(res[k + j][0, 0]), 0.0), 1.0)
+            out.append(Scores(sp, c, d))
+        return tuple(out)

@@ -158,56 +158,116 @@ def cross_validate(
     return out
 
 
-def _export(models: dict[str, Any], n_features: int) -> Any:
-    """One ONNX graph: input ``features`` [N, 11] float32, one output per head."""
-    skl2onnx = require("skl2onnx", "train")
-    onnx = require("onnx", "train")
-    from skl2onnx.common.data_types import FloatTensorType
+def _affine_parts(model: Any) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """Categories, mean and scale of a fitted pipeline's ColumnTransformer."""
+    pre = model.named_steps["pre"]
+    ct = pre.named_steps["ct"] if hasattr(pre, "named_steps") else pre
+    enc = ct.named_transformers_["scene"]
+    sc = ct.named_transformers_["num"]
+    return [np.asarray(c, dtype=np.float32) for c in enc.categories_], sc.mean_, sc.scale_
 
-    graphs = []
-    for name, m in models.items():
-        opts = {id(m): {"zipmap": False}} if name.startswith("collision") else None
-        g = skl2onnx.to_onnx(  # type: ignore[attr-defined]
-            m,
-            initial_types=[("features", FloatTensorType([None, n_features]))],
-            target_opset={"": OPSET, "ai.onnx.ml": 3},
-            options=opts,
-        )
-        g = onnx.compose.add_prefix(g, prefix=f"{name}__", rename_inputs=False)  # type: ignore[attr-defined]
-        graphs.append((name, g))
-    nodes: list[Any] = []
+
+def _export(models: dict[str, Any], n_features: int) -> Any:
+    """Hand-built ONNX graph (opset 17), input ``features`` [N, 11] float32.
+
+    Shared preprocessing P = [one-hot(scene labels 0-2) | (x[3:] - mean) / scale]; speed
+    heads are the fitted MLPs (MatMul/Add/Relu); collision heads evaluate the calibrated
+    pairwise-interaction logistic model as logit = b + P.w + sum((P @ W) * P) with W upper
+    triangular, then a sigmoid. Built by hand instead of by converter: the generic
+    PolynomialFeatures conversion emits hundreds of nodes and ran ~15x slower.
+    """
+    onnx = require("onnx", "train")
+    h, tp = onnx.helper, onnx.TensorProto  # type: ignore[attr-defined]
+    first = next(iter(models.values()))
+    cats, mean, scale = _affine_parts(first)
+    for m in models.values():
+        c2, m2, s2 = _affine_parts(m)
+        if not (np.allclose(m2, mean) and np.allclose(s2, scale)):
+            raise RuntimeError("heads were fitted on different preprocessing")
     inits: list[Any] = []
-    outputs: list[Any] = []
-    opsets: dict[str, int] = {}
-    for name, g in graphs:
-        nodes.extend(g.graph.node)
-        inits.extend(g.graph.initializer)
-        outs = list(g.graph.output)
-        if name.startswith("collision"):
-            # probability output [N, 2] -> keep column 1 as [N, 1]
-            prob = next(o for o in outs if "probab" in o.name)
-            idx = onnx.helper.make_tensor(f"{name}__idx", onnx.TensorProto.INT64, [1], [1])  # type: ignore[attr-defined]
-            inits.append(idx)
-            nodes.append(
-                onnx.helper.make_node("Gather", [prob.name, f"{name}__idx"], [name], axis=1)  # type: ignore[attr-defined]
-            )
+    nodes: list[Any] = []
+
+    def const(name: str, arr: np.ndarray, dtype: Any = np.float32) -> str:
+        a = np.asarray(arr, dtype=dtype)
+        inits.append(onnx.numpy_helper.from_array(a, name))  # type: ignore[attr-defined]
+        return name
+
+    n_cat = len(cats)
+    parts = []
+    for j, c in enumerate(cats):
+        col = f"col{j}"
+        nodes.append(h.make_node("Slice", ["features", const(f"s{j}", [j], np.int64),
+                                           const(f"e{j}", [j + 1], np.int64),
+                                           const(f"ax{j}", [1], np.int64)], [col]))
+        eq = f"eq{j}"
+        nodes.append(h.make_node("Equal", [col, const(f"cats{j}", c.reshape(1, -1))], [eq]))
+        oh = f"oh{j}"
+        nodes.append(h.make_node("Cast", [eq], [oh], to=tp.FLOAT))
+        parts.append(oh)
+    nodes.append(h.make_node("Slice", ["features", const("sn", [n_cat], np.int64),
+                                       const("en", [n_features], np.int64),
+                                       const("axn", [1], np.int64)], ["num"]))
+    nodes.append(h.make_node("Sub", ["num", const("mean", mean.reshape(1, -1))], ["num_c"]))
+    nodes.append(h.make_node("Div", ["num_c", const("scale", scale.reshape(1, -1))], ["num_s"]))
+    nodes.append(h.make_node("Concat", [*parts, "num_s"], ["P"], axis=1))
+    outputs = []
+    for name, m in models.items():
+        if name.startswith("speed"):
+            mlp = m.named_steps["mlp"]
+            x = "P"
+            for li, (w, b) in enumerate(zip(mlp.coefs_, mlp.intercepts_)):
+                mm, ad = f"{name}_mm{li}", f"{name}_b{li}"
+                nodes.append(h.make_node("MatMul", [x, const(f"{name}_W{li}", w)], [mm]))
+                last = li == len(mlp.coefs_) - 1
+                nodes.append(h.make_node("Add", [mm, const(f"{name}_B{li}", b.reshape(1, -1))],
+                                         [name if last else ad]))
+                if not last:
+                    nodes.append(h.make_node("Relu", [ad], [f"{name}_r{li}"]))
+                    x = f"{name}_r{li}"
         else:
-            nodes.append(onnx.helper.make_node("Identity", [outs[0].name], [name]))  # type: ignore[attr-defined]
-        outputs.append(
-            onnx.helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, [None, 1])  # type: ignore[attr-defined]
-        )
-        for op in g.opset_import:
-            opsets[op.domain] = max(opsets.get(op.domain, 0), op.version)
-    inp = onnx.helper.make_tensor_value_info("features", onnx.TensorProto.FLOAT, [None, n_features])  # type: ignore[attr-defined]
-    graph = onnx.helper.make_graph(nodes, "rta_surrogate", [inp], outputs, inits)  # type: ignore[attr-defined]
-    model = onnx.helper.make_model(  # type: ignore[attr-defined]
-        graph,
-        opset_imports=[onnx.helper.make_opsetid(d, v) for d, v in sorted(opsets.items())],  # type: ignore[attr-defined]
-        producer_name="rta-sdk",
-    )
+            lr = m.named_steps["lr"]
+            poly = m.named_steps["pre"].named_steps["poly"]
+            d = len(mean) + sum(len(c) for c in cats)
+            coef = lr.coef_.ravel()
+            w_lin = coef[:d]
+            W = np.zeros((d, d))
+            for k, (i, j) in enumerate(
+                (i, j) for i in range(d) for j in range(i + 1, d)
+            ):
+                W[i, j] = coef[d + k]
+            if poly.n_output_features_ != len(coef):
+                raise RuntimeError("unexpected interaction layout")
+            nodes.append(h.make_node("MatMul", ["P", const(f"{name}_w", w_lin.reshape(-1, 1))],
+                                     [f"{name}_lin"]))
+            nodes.append(h.make_node("MatMul", ["P", const(f"{name}_W", W)], [f"{name}_PW"]))
+            nodes.append(h.make_node("Mul", [f"{name}_PW", "P"], [f"{name}_q"]))
+            nodes.append(h.make_node("ReduceSum", [f"{name}_q", const(f"{name}_ax", [1], np.int64)],
+                                     [f"{name}_qs"], keepdims=1))
+            nodes.append(h.make_node("Add", [f"{name}_lin", f"{name}_qs"], [f"{name}_z0"]))
+            nodes.append(h.make_node("Add", [f"{name}_z0",
+                                             const(f"{name}_b", lr.intercept_.reshape(1, 1))],
+                                     [f"{name}_z"]))
+            nodes.append(h.make_node("Sigmoid", [f"{name}_z"], [name]))
+        outputs.append(h.make_tensor_value_info(name, tp.FLOAT, [None, 1]))
+    inp = h.make_tensor_value_info("features", tp.FLOAT, [None, n_features])
+    graph = h.make_graph(nodes, "rta_surrogate", [inp], outputs, inits)
+    model = h.make_model(graph, opset_imports=[h.make_opsetid("", OPSET)], producer_name="rta-sdk")
     model.ir_version = 8
     onnx.checker.check_model(model)  # type: ignore[attr-defined]
     return model
+
+
+def _check_export(onnx_bytes: bytes, models: dict[str, Any], X: np.ndarray) -> float:
+    """Largest difference between the ONNX graph and the fitted estimators on X."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(onnx_bytes, providers=["CPUExecutionProvider"])
+    got = sess.run(list(models), {"features": X.astype(np.float32)})
+    worst = 0.0
+    for (name, m), g in zip(models.items(), got):
+        ref = m.predict(X) if name.startswith("speed") else m.predict_proba(X)[:, 1]
+        worst = max(worst, float(np.max(np.abs(ref - g.ravel()))))
+    return worst
 
 
 def train_surrogate(
@@ -235,8 +295,12 @@ def train_surrogate(
             table.X, table.collision[:, k], table.groups, seed, folds
         )
     onnx_model = _export(models, table.X.shape[1])
+    blob = onnx_model.SerializeToString()
+    export_error = _check_export(blob, models, table.X)
+    if export_error > 1e-4:
+        raise RuntimeError(f"ONNX export differs from the fitted models by {export_error:.3g}")
     fname = "surrogate.onnx"
-    (out / fname).write_bytes(onnx_model.SerializeToString())
+    (out / fname).write_bytes(blob)
     labels = sorted({tuple(int(v) for v in r) for r in table.X[:, :4]})
     manifest: dict[str, Any] = {
         "format": "rta-sdk-models",
@@ -275,6 +339,7 @@ def train_surrogate(
             },
             "metrics_cv": metrics,
             "cv": {"folds": folds, "grouping": "scene labels + weather (columns 0-7)"},
+            "export_max_abs_error": export_error,
         },
         "training_data": {
             "source": "BaitingLuo/Dynamic_Simplex @cd94fa4a, "

@@ -20,6 +20,12 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--folds", type=int, default=5)
     s.set_defaults(func=_cmd_train)
+    a = tsub.add_parser("all", help="rebuild every shipped model from the authors' data folder")
+    a.add_argument("--data-dir", required=True, help="shared/data/dynamic-simplex")
+    a.add_argument("--out", default="models")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--folds", type=int, default=5)
+    a.set_defaults(func=_cmd_all)
     e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
     e.add_argument("--data", required=True)
     e.add_argument("--models", default=None, help="models directory (default: shipped)")
@@ -27,7 +33,25 @@ def add_parser(sub: Any) -> None:
     e.set_defaults(func=_cmd_evaluate)
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
+def _cmd_all(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..planning.fit import build_generative
+
+    cmd = "rta train all " + " ".join(
+        shlex.quote(x)
+        for x in ("--data-dir", args.data_dir, "--out", args.out, "--seed", str(args.seed),
+                  "--folds", str(args.folds))
+    )
+    gen = build_generative(args.data_dir, args.out, command=cmd)
+    occ = gen["provenance"]["occlusion"]
+    print(f"wrote {args.out}/generative.json (occlusion fit: rmse {occ['rmse']:.4f}, "
+          f"max error {occ['max_abs_error']:.4f}, c = {occ['c']:.2f})")
+    args.data = str(Path(args.data_dir) / "historical_segments.csv")
+    return _cmd_train(args, cmd)
+
+
+def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
     from .train import train_surrogate
 
     try:
@@ -56,7 +80,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     )
     res = train_surrogate(
-        args.data, args.out, seed=args.seed, folds=args.folds, command=cmd, progress=progress
+        args.data, args.out, seed=args.seed, folds=args.folds, command=command or cmd, progress=progress
     )
     if bar is not None:
         bar.close()

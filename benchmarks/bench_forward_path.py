@@ -1,0 +1,111 @@
+"""Forward path: observation with an event -> decision, table surrogate, four monitor verdicts.
+
+Measured side by side in one run: records off, records on (JSON Lines, flush on every
+record), and the ONNX surrogate. Also: forward-path latency while the planner is active
+(time-sliced) against idle.
+
+    python benchmarks/bench_forward_path.py [--n 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import numpy as np
+from _stats import machine, summary_us, table, timeit_ns
+
+from rta_sdk import Arbiter, Observation, load_config
+from rta_sdk.records import RecordWriter
+from rta_sdk.types import Assessment, Verdict
+
+BASE = dict(
+    road_type=0.0, road_curvature=0.0, traffic_signs=0.0, traffic_density=2.0, cloudiness=10.0,
+    precipitation=10.0, precipitation_deposits=10.0, sun_altitude=45.0,
+    camera_center_failed=0.0, camera_left_failed=0.0, camera_right_failed=0.0,
+)
+MONS = {f"m{i}": Assessment(Verdict.OK, 1.0, "ok") for i in range(4)}
+
+
+def make_obs(n: int) -> list[Observation]:
+    # alternate the weather by a full step so that every observation is a decision event
+    out = []
+    for i in range(n):
+        f = dict(BASE)
+        f["precipitation"] = 10.0 if i % 2 == 0 else 20.0
+        out.append(Observation(t_s=i * 0.05, speed_mps=5.0, features=f, monitors=MONS))
+    return out
+
+
+def run_case(cfg_over: dict, n: int, records: bool = False) -> dict[str, float]:
+    cfg = load_config({"strategy": "simplex", **cfg_over})
+    rec = None
+    tmp = None
+    if records:
+        tmp = tempfile.NamedTemporaryFile("w", suffix=".jsonl", delete=False)
+        tmp.close()
+        rec = RecordWriter(tmp.name, flush="every")
+    a = Arbiter(cfg, records=rec)
+    obs = make_obs(n + 100)
+    it = iter(obs)
+    ns = timeit_ns(lambda: a.step(next(it)), n, warmup=100)
+    a.close()
+    if rec is not None:
+        rec.close()
+        Path(tmp.name).unlink()
+    return summary_us(ns)
+
+
+def planning_case(n: int, planning: bool) -> dict[str, float]:
+    """DS arbiter; the forward path is timed alone (step() minus the planning slice)."""
+    cfg = load_config({"surrogate": {"kind": "table"},
+                       "planning": {"max_iterations": 10**9, "budget_ms": 1e9, "slice_ms": 2.0}})
+    a = Arbiter(cfg)
+    lat = []
+    t = 0.0
+    a.step(Observation(t_s=t, speed_mps=5.0, features=BASE))
+    if planning:
+        t += 0.05
+        a.step(Observation(t_s=t, speed_mps=5.0, features={**BASE, "camera_center_failed": 1.0}))
+        t += 0.05
+        a.step(Observation(t_s=t, speed_mps=1.0, features=BASE))  # repair: planning starts
+        assert a.planning
+    buf = io.StringIO()
+    rec = RecordWriter(buf)
+    a._records = rec  # measure latency_us as the arbiter itself reports it
+    for i in range(n):
+        t += 0.05
+        f = dict(BASE)
+        f["cloudiness"] = 10.0 if i % 2 == 0 else 20.0  # weather event, no replan trigger
+        a.step(Observation(t_s=t, speed_mps=1.0, features=f))
+    lat = [json.loads(line)["latency_us"] for line in buf.getvalue().splitlines()]
+    ns = np.asarray(lat) * 1e3
+    return summary_us(ns)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=20000)
+    args = ap.parse_args()
+    rows = [
+        ("table surrogate, records off", run_case({"surrogate": {"kind": "table"}}, args.n)),
+        ("table surrogate, records on (flush every record)",
+         run_case({"surrogate": {"kind": "table"}}, args.n, records=True)),
+        ("ONNX surrogate, records off", run_case({}, args.n)),
+    ]
+    print(f"# forward path, {machine()}\n")
+    print(table(rows))
+    idle = planning_case(2000, planning=False)
+    busy = planning_case(2000, planning=True)
+    print("\n# forward-path latency (as recorded by the arbiter) with the planner idle vs active\n")
+    print(table([("planner idle", idle), ("planner active (2 ms slices)", busy)]))
+    print(f"\nratio p99 active/idle: {busy['p99_us'] / idle['p99_us']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
