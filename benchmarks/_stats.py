@@ -26,7 +26,7 @@ def summary_us(ns: np.ndarray) -> dict[str, float]:
         "p50_us": float(np.percentile(ns, 50) / 1e3),
         "p99_us": float(np.percentile(ns, 99) / 1e3),
         "mean_us": float(ns.mean() / 1e3),
-        "n": int(len(ns)),
+        "n": len(ns),
     }
 
 
@@ -36,7 +36,9 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def table(rows: list[tuple[str, dict[str, float]]], keys: tuple[str, ...] = ("p50_us", "p99_us")) -> str:
+def table(
+    rows: list[tuple[str, dict[str, float]]], keys: tuple[str, ...] = ("p50_us", "p99_us")
+) -> str:
     head = "| case | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys)
     lines = [head]
     for name, r in rows:

@@ -25,9 +25,17 @@ from rta_sdk.records import RecordWriter
 from rta_sdk.types import Assessment, Verdict
 
 BASE = dict(
-    road_type=0.0, road_curvature=0.0, traffic_signs=0.0, traffic_density=2.0, cloudiness=10.0,
-    precipitation=10.0, precipitation_deposits=10.0, sun_altitude=45.0,
-    camera_center_failed=0.0, camera_left_failed=0.0, camera_right_failed=0.0,
+    road_type=0.0,
+    road_curvature=0.0,
+    traffic_signs=0.0,
+    traffic_density=2.0,
+    cloudiness=10.0,
+    precipitation=10.0,
+    precipitation_deposits=10.0,
+    sun_altitude=45.0,
+    camera_center_failed=0.0,
+    camera_left_failed=0.0,
+    camera_right_failed=0.0,
 )
 MONS = {f"m{i}": Assessment(Verdict.OK, 1.0, "ok") for i in range(4)}
 
@@ -63,8 +71,12 @@ def run_case(cfg_over: dict, n: int, records: bool = False) -> dict[str, float]:
 
 def planning_case(n: int, planning: bool) -> dict[str, float]:
     """DS arbiter; the forward path is timed alone (step() minus the planning slice)."""
-    cfg = load_config({"surrogate": {"kind": "table"},
-                       "planning": {"max_iterations": 10**9, "budget_ms": 1e9, "slice_ms": 2.0}})
+    cfg = load_config(
+        {
+            "surrogate": {"kind": "table"},
+            "planning": {"max_iterations": 10**9, "budget_ms": 1e9, "slice_ms": 2.0},
+        }
+    )
     a = Arbiter(cfg)
     lat = []
     t = 0.0
@@ -94,8 +106,10 @@ def main() -> None:
     args = ap.parse_args()
     rows = [
         ("table surrogate, records off", run_case({"surrogate": {"kind": "table"}}, args.n)),
-        ("table surrogate, records on (flush every record)",
-         run_case({"surrogate": {"kind": "table"}}, args.n, records=True)),
+        (
+            "table surrogate, records on (flush every record)",
+            run_case({"surrogate": {"kind": "table"}}, args.n, records=True),
+        ),
         ("ONNX surrogate, records off", run_case({}, args.n)),
     ]
     print(f"# forward path, {machine()}\n")

@@ -31,8 +31,13 @@ from rta_sdk.surrogate.table import TableSurrogate
 
 SCH = av_schema()
 NAMES = FeatureNames(SCH.structural, SCH.temporal, SCH.traffic, SCH.failure)
-TRACK1 = [((0.0, 0.0, 0.0), 67.7), ((1.0, 0.0, 0.0), 84.5), ((1.0, 0.0, 0.0), 99.1),
-          ((0.0, 2.0, 0.0), 62.6), ((0.0, 0.0, 0.0), 27.9)]
+TRACK1 = [
+    ((0.0, 0.0, 0.0), 67.7),
+    ((1.0, 0.0, 0.0), 84.5),
+    ((1.0, 0.0, 0.0), 99.1),
+    ((0.0, 2.0, 0.0), 62.6),
+    ((0.0, 0.0, 0.0), 27.9),
+]
 
 
 def route(n: int = 3) -> list[Segment]:
@@ -43,10 +48,20 @@ def sample_states(n: int, seed: int = 0) -> list[PlanState]:
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        w = tuple(float(v) for v in rng.integers(0, 21, 3) * 5.0) + (45.0,)
-        out.append(PlanState(0, float(rng.uniform(5, 60)), w, float(rng.integers(0, 6)), 1,
-                             (int(rng.random() < 0.2), 0, 0), bool(rng.random() < 0.2),
-                             int(rng.integers(0, 4)), float(rng.uniform(1, 20))))
+        w = (*tuple(float(v) for v in rng.integers(0, 21, 3) * 5.0), 45.0)
+        out.append(
+            PlanState(
+                0,
+                float(rng.uniform(5, 60)),
+                w,
+                float(rng.integers(0, 6)),
+                1,
+                (int(rng.random() < 0.2), 0, 0),
+                bool(rng.random() < 0.2),
+                int(rng.integers(0, 4)),
+                float(rng.uniform(1, 20)),
+            )
+        )
     return out
 
 
@@ -76,28 +91,42 @@ def main() -> None:
         t0 = time.perf_counter()
         MCTS(m, seed=i + 1000, key=m.key).search(s, max_iterations=500, actions=(0, 1))
         warm_ms.append((time.perf_counter() - t0) * 1e3)
-        mr = DynamicSimplexSMDP(route(), UncachedScores(sur, NAMES), ProtocolGen(gen), RewardConfig(), vmax)
+        mr = DynamicSimplexSMDP(
+            route(), UncachedScores(sur, NAMES), ProtocolGen(gen), RewardConfig(), vmax
+        )
         t0 = time.perf_counter()
         ReferenceMCTS(mr, seed=i).search(s, 500)
         ref_ms.append((time.perf_counter() - t0) * 1e3)
     a, b = float(np.median(sdk_ms)), float(np.median(ref_ms))
     w = float(np.median(warm_ms))
-    print("## 500 iterations, DS SMDP, shipped ONNX surrogate (median of %d states)\n" % reps)
+    print(f"## 500 iterations, DS SMDP, shipped ONNX surrogate (median of {reps} states)\n")
     print("| implementation | median ms | p90 ms |\n|---|---|---|")
-    print(f"| rta_sdk MCTS, score table warm (same region as the last decision) | {w:.2f} | {np.percentile(warm_ms, 90):.2f} |")
-    print(f"| rta_sdk MCTS, score table cold (filled by batched inference) | {a:.2f} | {np.percentile(sdk_ms, 90):.2f} |")
-    print(f"| reference Algorithm 1 (recursive, inference per node) | {b:.2f} | {np.percentile(ref_ms, 90):.2f} |")
-    print(f"\nspeed-up over the reference: {b / w:.1f}x warm, {b / a:.1f}x cold "
-          "(paper: 0.94 s for 500 iterations on a Threadripper)\n")
+    print(
+        f"| rta_sdk MCTS, score table warm (same region as the last decision) | {w:.2f} | {np.percentile(warm_ms, 90):.2f} |"
+    )
+    print(
+        f"| rta_sdk MCTS, score table cold (filled by batched inference) | {a:.2f} | {np.percentile(sdk_ms, 90):.2f} |"
+    )
+    print(
+        f"| reference Algorithm 1 (recursive, inference per node) | {b:.2f} | {np.percentile(ref_ms, 90):.2f} |"
+    )
+    print(
+        f"\nspeed-up over the reference: {b / w:.1f}x warm, {b / a:.1f}x cold "
+        "(paper: 0.94 s for 500 iterations on a Threadripper)\n"
+    )
 
     # 2. per-iteration time against horizon and number of controllers
-    print("## time per iteration [us] against horizon (scenes) and controllers K (table surrogate)\n")
+    print(
+        "## time per iteration [us] against horizon (scenes) and controllers K (table surrogate)\n"
+    )
     print("| horizon | K=2 | K=3 | K=4 |\n|---|---|---|---|")
     for h in (1, 2, 3, 5):
         cells = []
         for k in (2, 3, 4):
             tab = ScoreFn(TableSurrogate.example(k), NAMES)
-            m = DynamicSimplexSMDP(route(h), tab, gen, RewardConfig(), tuple(8.0 - i for i in range(k)), horizon=h)
+            m = DynamicSimplexSMDP(
+                route(h), tab, gen, RewardConfig(), tuple(8.0 - i for i in range(k)), horizon=h
+            )
             mc = MCTS(m, seed=0, key=m.key, max_depth=64)
             s = states[0]._replace(controller=k - 1)
             mc.search(s, max_iterations=200)
@@ -115,17 +144,54 @@ def main() -> None:
     iters = {b: [] for b in budgets}
     for i, s in enumerate(states[:n_q]):
         m = DynamicSimplexSMDP(route(), scores, gen, RewardConfig(), vmax)
-        best = MCTS(m, seed=10_000 + i, key=m.key).search(s, max_iterations=ref_iters, actions=(0, 1)).action
+        best = (
+            MCTS(m, seed=10_000 + i, key=m.key)
+            .search(s, max_iterations=ref_iters, actions=(0, 1))
+            .action
+        )
         for bud in budgets:
             res = MCTS(m, seed=i, key=m.key).search(s, budget_ms=bud, actions=(0, 1))
             agree[bud] += res.action == best
             overrun[bud].append(res.elapsed_ms - bud)
             iters[bud].append(res.iterations)
-    print(f"\n## decision quality: agreement with a {ref_iters}-iteration search on {n_q} sampled states\n")
-    print("| budget ms | agreement | median iterations | overrun p50 ms | overrun p99 ms |\n|---|---|---|---|---|")
+    print(
+        f"\n## decision quality: agreement with a {ref_iters}-iteration search on {n_q} sampled states\n"
+    )
+    print(
+        "| budget ms | agreement | median iterations | overrun p50 ms | overrun p99 ms |\n|---|---|---|---|---|"
+    )
     for bud in budgets:
         o = np.asarray(overrun[bud])
-        print(f"| {bud} | {agree[bud] / n_q:.1%} | {int(np.median(iters[bud]))} | {np.percentile(o, 50):.3f} | {np.percentile(o, 99):.3f} |")
+        print(
+            f"| {bud} | {agree[bud] / n_q:.1%} | {int(np.median(iters[bud]))} | {np.percentile(o, 50):.3f} | {np.percentile(o, 99):.3f} |"
+        )
+    table_error(sur)
+
+
+def table_error(sur: OnnxSurrogate, n: int = 2000) -> None:
+    """Error of the planner's score table (weather snapped to the 5-unit grid) against
+    direct inference at the unsnapped weather."""
+    rng = np.random.default_rng(5)
+    X = np.column_stack(
+        [
+            rng.integers(0, 2, n),
+            np.zeros(n),
+            np.zeros(n),
+            rng.integers(0, 8, n),
+            rng.uniform(0, 100, (n, 3)),
+            np.full(n, 45.0),
+            (rng.random((n, 3)) < 0.1),
+        ]
+    ).astype(float)
+    direct_p, direct_c, _ = sur.predict(X)
+    snapped = X.copy()
+    snapped[:, 4:7] = np.round(snapped[:, 4:7] / 5.0) * 5.0
+    tab_p, tab_c, _ = sur.predict(snapped)
+    dp, dc = np.abs(direct_p - tab_p), np.abs(direct_c - tab_c)
+    print(f"\n## score table vs direct inference ({n} random states, weather off the grid)\n")
+    print("| quantity | mean abs error | p99 abs error | max abs error |\n|---|---|---|---|")
+    print(f"| performance | {dp.mean():.4f} | {np.percentile(dp, 99):.4f} | {dp.max():.4f} |")
+    print(f"| collision | {dc.mean():.5f} | {np.percentile(dc, 99):.5f} | {dc.max():.5f} |")
 
 
 if __name__ == "__main__":

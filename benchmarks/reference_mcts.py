@@ -44,8 +44,9 @@ class ProtocolGen:
 
 
 class ReferenceMCTS:
-    def __init__(self, model: DynamicSimplexSMDP, c_uct=math.sqrt(2), gamma=0.9, max_depth=16,
-                 seed=0):
+    def __init__(
+        self, model: DynamicSimplexSMDP, c_uct=1.4142135623730951, gamma=0.9, max_depth=16, seed=0
+    ):
         self.m, self.c, self.gamma, self.max_depth = model, c_uct, gamma, max_depth
         self.rng = np.random.default_rng(seed)
         self.N = defaultdict(int)
@@ -89,7 +90,9 @@ class ReferenceMCTS:
                 best, best_v = a, v
         tr = self.m.step(s, best, self.rng)
         child = (*path, (best, self.m.key(tr.next_state)))
-        r = tr.reward + (0.0 if tr.terminal else self.gamma * self.tree_search(tr.next_state, child, depth + 1))
+        r = tr.reward + (
+            0.0 if tr.terminal else self.gamma * self.tree_search(tr.next_state, child, depth + 1)
+        )
         k = (node, best)
         self.Nsa[k] += 1
         self.Q[k] += (r - self.Q[k]) / self.Nsa[k]

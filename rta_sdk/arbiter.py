@@ -345,7 +345,7 @@ class Arbiter:
     ) -> Decision:
         try:
             obs = (
-                observation
+                observation.checked()
                 if isinstance(observation, Observation)
                 else Observation.from_mapping(observation)
             )
@@ -370,7 +370,9 @@ class Arbiter:
             self._start_t = t
         ctx["obs"] = obs
 
-        verdicts: dict[str, Assessment | Verdict] = dict(obs.monitors)
+        verdicts: dict[str, Assessment | Verdict] = {
+            k: v for k, v in obs.monitors.items() if not isinstance(v, str)
+        }
         if self._bank is not None and samples:
             verdicts.update(self._bank.assess(samples, t).assessments)
         names = tuple(sorted(set(self._known_monitors) | set(verdicts)))

@@ -180,10 +180,29 @@ class Observation:
     t_s: float
     speed_mps: float
     features: Mapping[str, float]
-    monitors: Mapping[str, Verdict | Assessment] = field(default_factory=dict)
+    monitors: Mapping[str, Verdict | Assessment | str] = field(default_factory=dict)
     input_ages_ms: Mapping[str, float] = field(default_factory=dict)
     segment: int | None = None
     segment_remaining_m: float | None = None
+
+    def checked(self) -> Observation:
+        """This observation with verdict names turned into verdicts and numbers checked."""
+        _finite("observation.t_s", self.t_s)
+        _finite("observation.speed_mps", self.speed_mps)
+        if not isinstance(self.monitors, Mapping) or not isinstance(self.features, Mapping):
+            raise ObservationError("observation: features and monitors must be mappings")
+        if all(isinstance(v, (Verdict, Assessment)) for v in self.monitors.values()):
+            return self
+        mons = {str(k): _verdict(f"observation.monitors.{k}", v) for k, v in self.monitors.items()}
+        return Observation(
+            self.t_s,
+            self.speed_mps,
+            self.features,
+            mons,
+            self.input_ages_ms,
+            self.segment,
+            self.segment_remaining_m,
+        )
 
     @staticmethod
     def from_mapping(data: Mapping[str, Any]) -> Observation:

@@ -80,4 +80,6 @@ def test_parametric_sampling_matches_its_distributions() -> None:
     assert {x[0] for x in w} == {45.0, 50.0, 55.0}
     assert min(x[1] for x in w) == 0.0 and max(x[2] for x in w) == 100.0
     assert {x[3] for x in w} == {45.0}
-    assert g.alarm_rate((100.0, 0.0, 0.0, 45.0), (0.0,)) < g.alarm_rate((0.0, 0.0, 0.0, 45.0), (0.0,))
+    assert g.alarm_rate((100.0, 0.0, 0.0, 45.0), (0.0,)) < g.alarm_rate(
+        (0.0, 0.0, 0.0, 45.0), (0.0,)
+    )

@@ -62,7 +62,7 @@ def test_schema_mismatch(models_copy) -> None:
 
 
 def test_ladder_mismatch() -> None:
-    with pytest.raises(ModelLoadError, match="scores 2 controllers .* the ladder has 3"):
+    with pytest.raises(ModelLoadError, match=r"scores 2 controllers .* the ladder has 3"):
         OnnxSurrogate.load(controllers=["a", "b", "c"])
 
 
@@ -72,8 +72,13 @@ def test_nan_and_out_of_domain() -> None:
         s.score({**NOMINAL, "precipitation": float("nan")})
     with pytest.raises(ModelInputError, match=r"non-finite input in \['cloudiness'\]"):
         s.predict(np.array([[0, 0, 0, 2, np.nan, 0, 0, 45, 0, 0, 0]], dtype=float))
-    unseen = {**NOMINAL, "road_type": 4.0, "road_curvature": 2.0, "traffic_signs": 1.0,
-              "traffic_density": 9.0}
+    unseen = {
+        **NOMINAL,
+        "road_type": 4.0,
+        "road_curvature": 2.0,
+        "traffic_signs": 1.0,
+        "traffic_density": 9.0,
+    }
     assert not any(x.in_domain for x in s.score(unseen))
     outside = {**NOMINAL, "sun_altitude": -80.0}
     assert not s.score(outside)[0].in_domain
@@ -82,10 +87,17 @@ def test_nan_and_out_of_domain() -> None:
 def test_batch_equals_single() -> None:
     s = OnnxSurrogate.load()
     rng = np.random.default_rng(0)
-    X = np.column_stack([
-        rng.integers(0, 2, 64), np.zeros(64), np.zeros(64), rng.integers(0, 4, 64),
-        rng.integers(0, 21, (64, 3)) * 5.0, np.full(64, 45.0), rng.integers(0, 2, (64, 3)),
-    ]).astype(float)
+    X = np.column_stack(
+        [
+            rng.integers(0, 2, 64),
+            np.zeros(64),
+            np.zeros(64),
+            rng.integers(0, 4, 64),
+            rng.integers(0, 21, (64, 3)) * 5.0,
+            np.full(64, 45.0),
+            rng.integers(0, 2, (64, 3)),
+        ]
+    ).astype(float)
     sp, co, _ = s.predict(X)
     names = s.schema.names
     for i in (0, 17, 63):
@@ -97,7 +109,10 @@ def test_batch_equals_single() -> None:
 def test_lbc_collision_rises_with_precipitation(shared_data) -> None:
     # the data say so: LBC collision rate 1.2 % (precip < 25) -> 3.4 % (precip >= 75)
     table = read_segments(shared_data / "dynamic-simplex" / "historical_segments.csv")
-    lo, hi = table.collision[table.X[:, 5] < 25, 0].mean(), table.collision[table.X[:, 5] >= 75, 0].mean()
+    lo, hi = (
+        table.collision[table.X[:, 5] < 25, 0].mean(),
+        table.collision[table.X[:, 5] >= 75, 0].mean(),
+    )
     assert hi > lo
     s = OnnxSurrogate.load()
     X = table.X[:2000].copy()
@@ -121,13 +136,17 @@ def synthetic_csv(path: Path, n: int = 1500, seed: int = 0) -> Path:
     rows = []
     for _ in range(n):
         lab = [rng.integers(0, 5), rng.integers(0, 3), rng.integers(0, 2), rng.integers(0, 11)]
-        w = list(rng.integers(0, 21, 3) * 5) + [45]
+        w = [*(rng.integers(0, 21, 3) * 5).tolist(), 45]
         cam = list(rng.random(3) < 0.1)
         p_lbc = 0.01 + 0.0006 * w[1] + 0.2 * cam[0]
         v_lbc = np.clip(0.7 - 0.002 * w[1] - 0.2 * cam[0] + rng.normal(0, 0.05), 0, 1)
         v_ap = np.clip(0.5 - 0.001 * w[1] + rng.normal(0, 0.05), 0, 1)
-        rows.append(lab + w + [int(c) for c in cam]
-                    + [v_lbc, int(rng.random() < p_lbc), v_ap, int(rng.random() < 0.02), 90, 95])
+        rows.append(
+            lab
+            + w
+            + [int(c) for c in cam]
+            + [v_lbc, int(rng.random() < p_lbc), v_ap, int(rng.random() < 0.02), 90, 95]
+        )
     path.write_text("\n".join(",".join(str(float(x)) for x in r) for r in rows) + "\n")
     return path
 

@@ -35,6 +35,7 @@ from .mcts import Transition
 
 EV_START, EV_FAILURE, EV_MONITOR, EV_SCENE, EV_SCENE_WEATHER, EV_WEATHER = range(6)
 EVENT_NAMES = ("start", "failure", "monitor", "scene", "scene+weather", "weather")
+TRAFFIC_LEVELS: tuple[float, ...] = tuple(float(i) for i in range(11))
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +83,7 @@ class ScoreFn:
         surrogate: object,
         feature_names: FeatureNames,
         grid: float = 5.0,
-        traffic_levels: Sequence[float] = tuple(float(x) for x in range(11)),
+        traffic_levels: Sequence[float] = TRAFFIC_LEVELS,
     ) -> None:
         self._surrogate = surrogate
         self._names = feature_names

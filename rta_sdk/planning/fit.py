@@ -88,13 +88,15 @@ def fit_occlusion(path: str | Path) -> dict[str, Any]:
         "c": float(res.x[-1]),
         "rmse": float(np.sqrt(np.mean(err**2))),
         "max_abs_error": float(np.max(np.abs(err))),
-        "rows": int(len(y)),
+        "rows": len(y),
         "source": p.name,
         "sha256": sha256_file(p),
     }
 
 
-def build_generative(data_dir: str | Path, out_dir: str | Path, command: str = "") -> dict[str, Any]:
+def build_generative(
+    data_dir: str | Path, out_dir: str | Path, command: str = ""
+) -> dict[str, Any]:
     data = Path(data_dir)
     occ = fit_occlusion(data / "occlusion.csv")
     k_prior, lam_prior = 1.5, 3.6e6

@@ -92,7 +92,9 @@ class ParametricGenerativeModels:
             return 0.0
         cloud = temporal[0] if temporal else 0.0
         rain = temporal[1] if len(temporal) > 1 else 0.0
-        return self.alarm_base_rate_per_s * math.exp(-min(cloud, 100.0 - rain) / self.occlusion_decay)
+        return self.alarm_base_rate_per_s * math.exp(
+            -min(cloud, 100.0 - rain) / self.occlusion_decay
+        )
 
     def monitor_change_time(
         self,

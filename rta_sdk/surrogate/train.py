@@ -181,13 +181,13 @@ def _export(models: dict[str, Any], n_features: int) -> Any:
     first = next(iter(models.values()))
     cats, mean, scale = _affine_parts(first)
     for m in models.values():
-        c2, m2, s2 = _affine_parts(m)
+        _, m2, s2 = _affine_parts(m)
         if not (np.allclose(m2, mean) and np.allclose(s2, scale)):
             raise RuntimeError("heads were fitted on different preprocessing")
     inits: list[Any] = []
     nodes: list[Any] = []
 
-    def const(name: str, arr: np.ndarray, dtype: Any = np.float32) -> str:
+    def const(name: str, arr: Any, dtype: Any = np.float32) -> str:
         a = np.asarray(arr, dtype=dtype)
         inits.append(onnx.numpy_helper.from_array(a, name))  # type: ignore[attr-defined]
         return name
@@ -196,17 +196,35 @@ def _export(models: dict[str, Any], n_features: int) -> Any:
     parts = []
     for j, c in enumerate(cats):
         col = f"col{j}"
-        nodes.append(h.make_node("Slice", ["features", const(f"s{j}", [j], np.int64),
-                                           const(f"e{j}", [j + 1], np.int64),
-                                           const(f"ax{j}", [1], np.int64)], [col]))
+        nodes.append(
+            h.make_node(
+                "Slice",
+                [
+                    "features",
+                    const(f"s{j}", [j], np.int64),
+                    const(f"e{j}", [j + 1], np.int64),
+                    const(f"ax{j}", [1], np.int64),
+                ],
+                [col],
+            )
+        )
         eq = f"eq{j}"
         nodes.append(h.make_node("Equal", [col, const(f"cats{j}", c.reshape(1, -1))], [eq]))
         oh = f"oh{j}"
         nodes.append(h.make_node("Cast", [eq], [oh], to=tp.FLOAT))
         parts.append(oh)
-    nodes.append(h.make_node("Slice", ["features", const("sn", [n_cat], np.int64),
-                                       const("en", [n_features], np.int64),
-                                       const("axn", [1], np.int64)], ["num"]))
+    nodes.append(
+        h.make_node(
+            "Slice",
+            [
+                "features",
+                const("sn", [n_cat], np.int64),
+                const("en", [n_features], np.int64),
+                const("axn", [1], np.int64),
+            ],
+            ["num"],
+        )
+    )
     nodes.append(h.make_node("Sub", ["num", const("mean", mean.reshape(1, -1))], ["num_c"]))
     nodes.append(h.make_node("Div", ["num_c", const("scale", scale.reshape(1, -1))], ["num_s"]))
     nodes.append(h.make_node("Concat", [*parts, "num_s"], ["P"], axis=1))
@@ -219,8 +237,13 @@ def _export(models: dict[str, Any], n_features: int) -> Any:
                 mm, ad = f"{name}_mm{li}", f"{name}_b{li}"
                 nodes.append(h.make_node("MatMul", [x, const(f"{name}_W{li}", w)], [mm]))
                 last = li == len(mlp.coefs_) - 1
-                nodes.append(h.make_node("Add", [mm, const(f"{name}_B{li}", b.reshape(1, -1))],
-                                         [name if last else ad]))
+                nodes.append(
+                    h.make_node(
+                        "Add",
+                        [mm, const(f"{name}_B{li}", b.reshape(1, -1))],
+                        [name if last else ad],
+                    )
+                )
                 if not last:
                     nodes.append(h.make_node("Relu", [ad], [f"{name}_r{li}"]))
                     x = f"{name}_r{li}"
@@ -231,22 +254,34 @@ def _export(models: dict[str, Any], n_features: int) -> Any:
             coef = lr.coef_.ravel()
             w_lin = coef[:d]
             W = np.zeros((d, d))
-            for k, (i, j) in enumerate(
-                (i, j) for i in range(d) for j in range(i + 1, d)
-            ):
-                W[i, j] = coef[d + k]
+            pairs = [(a, b) for a in range(d) for b in range(a + 1, d)]
+            for k, (a, b) in enumerate(pairs):
+                W[a, b] = coef[d + k]
             if poly.n_output_features_ != len(coef):
                 raise RuntimeError("unexpected interaction layout")
-            nodes.append(h.make_node("MatMul", ["P", const(f"{name}_w", w_lin.reshape(-1, 1))],
-                                     [f"{name}_lin"]))
+            nodes.append(
+                h.make_node(
+                    "MatMul", ["P", const(f"{name}_w", w_lin.reshape(-1, 1))], [f"{name}_lin"]
+                )
+            )
             nodes.append(h.make_node("MatMul", ["P", const(f"{name}_W", W)], [f"{name}_PW"]))
             nodes.append(h.make_node("Mul", [f"{name}_PW", "P"], [f"{name}_q"]))
-            nodes.append(h.make_node("ReduceSum", [f"{name}_q", const(f"{name}_ax", [1], np.int64)],
-                                     [f"{name}_qs"], keepdims=1))
+            nodes.append(
+                h.make_node(
+                    "ReduceSum",
+                    [f"{name}_q", const(f"{name}_ax", [1], np.int64)],
+                    [f"{name}_qs"],
+                    keepdims=1,
+                )
+            )
             nodes.append(h.make_node("Add", [f"{name}_lin", f"{name}_qs"], [f"{name}_z0"]))
-            nodes.append(h.make_node("Add", [f"{name}_z0",
-                                             const(f"{name}_b", lr.intercept_.reshape(1, 1))],
-                                     [f"{name}_z"]))
+            nodes.append(
+                h.make_node(
+                    "Add",
+                    [f"{name}_z0", const(f"{name}_b", lr.intercept_.reshape(1, 1))],
+                    [f"{name}_z"],
+                )
+            )
             nodes.append(h.make_node("Sigmoid", [f"{name}_z"], [name]))
         outputs.append(h.make_tensor_value_info(name, tp.FLOAT, [None, 1]))
     inp = h.make_tensor_value_info("features", tp.FLOAT, [None, n_features])

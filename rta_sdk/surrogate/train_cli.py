@@ -40,13 +40,23 @@ def _cmd_all(args: argparse.Namespace) -> int:
 
     cmd = "rta train all " + " ".join(
         shlex.quote(x)
-        for x in ("--data-dir", args.data_dir, "--out", args.out, "--seed", str(args.seed),
-                  "--folds", str(args.folds))
+        for x in (
+            "--data-dir",
+            args.data_dir,
+            "--out",
+            args.out,
+            "--seed",
+            str(args.seed),
+            "--folds",
+            str(args.folds),
+        )
     )
     gen = build_generative(args.data_dir, args.out, command=cmd)
     occ = gen["provenance"]["occlusion"]
-    print(f"wrote {args.out}/generative.json (occlusion fit: rmse {occ['rmse']:.4f}, "
-          f"max error {occ['max_abs_error']:.4f}, c = {occ['c']:.2f})")
+    print(
+        f"wrote {args.out}/generative.json (occlusion fit: rmse {occ['rmse']:.4f}, "
+        f"max error {occ['max_abs_error']:.4f}, c = {occ['c']:.2f})"
+    )
     args.data = str(Path(args.data_dir) / "historical_segments.csv")
     return _cmd_train(args, cmd)
 
@@ -80,7 +90,12 @@ def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
         )
     )
     res = train_surrogate(
-        args.data, args.out, seed=args.seed, folds=args.folds, command=command or cmd, progress=progress
+        args.data,
+        args.out,
+        seed=args.seed,
+        folds=args.folds,
+        command=command or cmd,
+        progress=progress,
     )
     if bar is not None:
         bar.close()
