@@ -58,6 +58,49 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from .monitors.image import BlurMonitor, OcclusionMonitor, load_image
+    from .monitors.ood import OodConfig, OodDetector
+
+    mon: OcclusionMonitor | BlurMonitor | OodDetector
+    if args.kind == "occlusion":
+        mon = OcclusionMonitor.as_coded() if args.as_coded else OcclusionMonitor()
+    elif args.kind == "blur":
+        mon = BlurMonitor()
+    else:
+        mon = OodDetector(args.models, OodConfig(tail=args.tail))
+    rows = []
+    rc = 0
+    for i, path in enumerate(args.images):
+        try:
+            img = load_image(path)
+            a = mon.assess(img, float(i))
+            rows.append(
+                {
+                    "image": path,
+                    "verdict": a.verdict.name,
+                    "margin": round(a.margin, 4),
+                    "detail": a.detail,
+                }
+            )
+        except (OSError, ValueError) as exc:
+            rows.append(
+                {
+                    "image": path,
+                    "verdict": "UNKNOWN",
+                    "margin": 0.0,
+                    "detail": f"cannot read: {exc}",
+                }
+            )
+            rc = 2
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['verdict']:<9} {r['margin']:>9.4f}  {r['image']}  ({r['detail']})")
+    return rc
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .config import STRATEGIES
 
@@ -73,6 +116,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--json", action="store_true", help="print only the summary as JSON")
     d.set_defaults(func=_cmd_demo)
+
+    m = sub.add_parser("monitor", help="run a camera monitor on image files (OOD: as a stream)")
+    m.add_argument("kind", choices=("occlusion", "blur", "ood"))
+    m.add_argument("images", nargs="+")
+    m.add_argument("--json", action="store_true")
+    m.add_argument("--as-coded", action="store_true", help="occlusion: the authors' variant")
+    m.add_argument("--tail", choices=("upper", "two-sided"), default="upper", help="ood p-values")
+    m.add_argument("--models", default=None, help="models directory (default: shipped)")
+    m.set_defaults(func=_cmd_monitor)
 
     c = sub.add_parser("config", help="check or print configuration")
     csub = c.add_subparsers(dest="config_command", required=True)

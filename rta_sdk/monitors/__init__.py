@@ -97,6 +97,10 @@ class MonitorBank:
 
 BUILTIN: dict[str, str] = {
     "freshness": "rta_sdk.monitors.freshness:FreshnessMonitor",
+    "occlusion": "rta_sdk.monitors.image:OcclusionMonitor",
+    "blur": "rta_sdk.monitors.image:BlurMonitor",
+    "ood": "rta_sdk.monitors.ood:OodDetector",
+    "kalman-speed": "rta_sdk.monitors.kalman:SpeedEstimator",
 }
 
 

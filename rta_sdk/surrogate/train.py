@@ -387,6 +387,14 @@ def train_surrogate(
         "command": command,
         "seed": seed,
     }
+    old = out / "manifest.json"
+    if old.exists():
+        try:
+            prev = json.loads(old.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            prev = {}
+        if isinstance(prev, dict) and isinstance(prev.get("ood"), dict):
+            manifest["ood"] = prev["ood"]  # retraining the surrogate keeps the OOD model
     gen_path = out / "generative.json"
     if gen_path.exists():
         manifest["generative"] = {"file": gen_path.name, "sha256": sha256_file(gen_path)}

@@ -58,7 +58,26 @@ def _cmd_all(args: argparse.Namespace) -> int:
         f"max error {occ['max_abs_error']:.4f}, c = {occ['c']:.2f})"
     )
     args.data = str(Path(args.data_dir) / "historical_segments.csv")
-    return _cmd_train(args, cmd)
+    rc = _cmd_train(args, cmd)
+    frames = Path(args.data_dir) / "camera"
+    if rc == 0 and frames.is_dir():
+        from ..monitors.ood_train import train_ood
+
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover
+            tqdm = None
+        bar = tqdm(total=300, desc="OOD VAE", file=sys.stderr) if tqdm else None
+        entry = train_ood(
+            frames,
+            args.out,
+            seed=args.seed,
+            progress=(lambda ep, loss: bar.update(1)) if bar else None,
+        )
+        if bar is not None:
+            bar.close()
+        print(f"wrote {args.out}/{entry['file']} and its calibration scores")
+    return rc
 
 
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
