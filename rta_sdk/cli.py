@@ -134,6 +134,15 @@ def build_parser() -> argparse.ArgumentParser:
     dft = csub.add_parser("default", help="print the documented default config")
     dft.set_defaults(func=_cmd_config_default)
 
+    from importlib import metadata
+
+    for ep in metadata.entry_points(group="rta_sdk.cli"):
+        # adapters (integrations/) add their own subcommands; the core never imports them
+        try:
+            ep.load()(sub)
+        except ImportError as exc:
+            missing = sub.add_parser(ep.name, help=f"(unavailable: {exc})")
+            missing.set_defaults(func=lambda a, n=ep.name, e=exc: _unavailable(n, e))
     for name, mod in (("train", "rta_sdk.surrogate.train_cli"),):
         try:
             import importlib
@@ -143,6 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
             tp = sub.add_parser(name, help=f"({name}: install the extra)")
             tp.set_defaults(func=lambda a, n=name: _missing(n))
     return p
+
+
+def _unavailable(name: str, exc: Exception) -> int:
+    print(f"rta {name}: unavailable: {exc}", file=sys.stderr)
+    return 2
 
 
 def _missing(name: str) -> int:
@@ -157,6 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         rc: int = args.func(args)
         return rc
     except RtaError as exc:
+        print(f"rta: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
         print(f"rta: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -286,6 +286,16 @@ def _placeholder(cls: type[T]) -> T:
         return typing.cast(T, None)
 
 
+def parse_dataclass(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
+    """Build any config dataclass from a mapping with this module's checks (unknown keys
+    with their path and the allowed names, types, Literals). For adapters' own configs."""
+    errors: list[str] = []
+    out = _build(cls, data, path, errors)
+    if errors:
+        raise ConfigError(errors)
+    return out
+
+
 def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
     errs: list[str] = []
     ctrls = cfg.controllers

@@ -59,11 +59,20 @@ class RecordWriter:
         if flush not in ("every", "interval"):
             raise ValueError("flush must be 'every' or 'interval'")
         self._own = not hasattr(path, "write")
-        self._fh: IO[str] = (
-            open(Path(path), "a", encoding="utf-8", buffering=1 << 16)  # type: ignore[arg-type]
-            if self._own
-            else path  # type: ignore[assignment]
-        )
+        if self._own:
+            try:
+                self._fh: IO[str] = open(
+                    Path(path),  # type: ignore[arg-type]
+                    "a",
+                    encoding="utf-8",
+                    buffering=1 << 16,
+                )
+            except OSError as exc:
+                raise RtaError(
+                    f"{path}: cannot open the records file ({exc.strerror or exc})"
+                ) from exc
+        else:
+            self._fh = path  # type: ignore[assignment]
         self._every = flush == "every"
         self._interval_ns = int(flush_interval_ms * 1e6)
         self._clock = clock

@@ -112,20 +112,26 @@ class SpeedEstimator:
         kf.predict()
 
     def update(self, t: float, measurements: Mapping[str, float]) -> dict[str, SourceState]:
-        """Fuse the measurements taken at ``t`` [s] (speeds in m/s)."""
+        """Fuse the measurements taken at ``t`` [s] (speeds in m/s).
+
+        Every source's NIS is taken against the same prediction; the healthy ones are then
+        fused in one vector update (z = [z_i], H = [1, 0] per row, R = diag(r_i)).
+        """
         self._predict(t)
         kf = self._kf
         first = not any(self._nis[s] for s in self.sources)
+        v_pred = float(kf.x[0, 0])
+        p00 = float(kf.P[0, 0])
+        use: list[tuple[float, float]] = []
         for s, z in measurements.items():
             if s not in self._r or not math.isfinite(z):
                 continue
             r = self._r[s]
-            y = z - float(kf.x[0, 0])
-            S = float(kf.P[0, 0]) + r
-            nis = y * y / S
+            y = z - v_pred
+            nis = y * y / (p00 + r)
             hist = self._nis[s]
             hist.append(min(nis, 1e6))
-            mean = float(np.mean(hist))
+            mean = sum(hist) / len(hist)
             fault = ""
             if nis > CHI2_1_999 and not first:
                 fault = "spike"
@@ -133,15 +139,29 @@ class SpeedEstimator:
                 fault = "drift"
             lv = self._last_val.get(s)
             if lv is None or z != lv[0]:
-                self._last_val[s] = (z, t, self.speed_mps)
-            elif t - lv[1] >= self.stuck_s and abs(self.speed_mps - lv[2]) > self.stuck_motion:
+                self._last_val[s] = (z, t, v_pred)
+            elif t - lv[1] >= self.stuck_s and abs(v_pred - lv[2]) > self.stuck_motion:
                 fault = "stuck"
             self.state[s] = SourceState(fault, nis, mean)
-            faulty = sum(1 for v in self.state.values() if v.fault)
-            # a fault is excluded from the fusion, unless most sources disagree with the
-            # filter: then the filter, not the sources, has lost track, and re-synchronises
-            if not fault or first or faulty > len(self.sources) // 2:
-                kf.update(np.array([[z]]), R=np.array([[r]]))
+            use.append((z, r) if not fault else (math.nan, r))
+        faulty = sum(1 for v in self.state.values() if v.fault)
+        # faults are excluded from the fusion, unless most sources disagree with the filter:
+        # then the filter, not the sources, has lost track, and re-synchronises on all
+        resync = first or faulty > len(self.sources) // 2
+        rows = (
+            [(z, r) for z, r in use if not math.isnan(z)]
+            if not resync
+            else [
+                (measurements[s], self._r[s])
+                for s in measurements
+                if s in self._r and math.isfinite(measurements[s])
+            ]
+        )
+        if rows:
+            zs = np.array([[z] for z, _ in rows])
+            H = np.zeros((len(rows), 2))
+            H[:, 0] = 1.0
+            kf.update(zs, R=np.diag([r for _, r in rows]), H=H)
         return dict(self.state)
 
     def assess(self, sample: Mapping[str, Any], now_s: float) -> Assessment:
