@@ -92,7 +92,7 @@ class ScoreFn:
         self.calls = 0
         self._levels = tuple(traffic_levels)
         # a surrogate with batched predict() fills a block of neighbours per miss: the
-        # weather grid point and its +-1 step neighbours, every traffic level
+        # weather grid point and its +-1 step neighbours, traffic levels within +-2
         self._batch = getattr(surrogate, "predict", None)
         schema = getattr(surrogate, "schema", None)
         self._order: tuple[str, ...] = tuple(schema.names) if schema is not None else ()
@@ -100,7 +100,7 @@ class ScoreFn:
             self._batch = None
 
     def _fill_block(
-        self, seg: Segment, temporal: tuple[float, ...], failures: tuple[int, ...]
+        self, seg: Segment, temporal: tuple[float, ...], traffic: float, failures: tuple[int, ...]
     ) -> None:
         import itertools
 
@@ -111,11 +111,13 @@ class ScoreFn:
         moves = [(-g, 0.0, g) if i < 3 else (0.0,) for i in range(len(temporal))]
         keys = []
         rows = []
+        # traffic moves one level per transition: the levels within two of the current one
+        near = [lv for lv in self._levels if abs(lv - traffic) <= 2.0]
         for dw in itertools.product(*moves):
             w = tuple(v + d for v, d in zip(temporal, dw))
             if any(v < 0.0 or v > 100.0 for v in w[:3]):
                 continue
-            for lv in self._levels:
+            for lv in near:
                 k = (seg.structural, w, lv, failures)
                 if k in self._cache:
                     continue
@@ -154,7 +156,7 @@ class ScoreFn:
         if hit is not None:
             return hit
         if self._batch is not None:
-            self._fill_block(seg, temporal, failures)
+            self._fill_block(seg, temporal, traffic, failures)
             hit = self._cache.get(key)
             if hit is not None:
                 return hit
