@@ -1,0 +1,200 @@
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+
+from zenoh_helpers import (  # noqa: E402
+    client,
+    cmd_msg,
+    free_port,
+    obs_msg,
+    start_bridge,
+    status,
+    write_config,
+)
+
+
+class Drive:
+    """A vehicle at 50 Hz and two controllers at 50 Hz, in threads, over real sessions."""
+
+    def __init__(self, port: int) -> None:
+        self.veh = client(port)
+        self.ctrl = {c: client(port) for c in ("performant", "safety")}
+        self.out: list[dict] = []
+        self.sub_s = client(port)
+        self.sub = self.sub_s.declare_subscriber(
+            "rta/actuator/command", lambda s: self.out.append(json.loads(s.payload.to_bytes())))
+        self.alive = {"performant": True, "safety": True, "vehicle": True}
+        self.monitors = {"occlusion": "OK"}
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=self._veh, daemon=True)] + [
+            threading.Thread(target=self._ctl, args=(c,), daemon=True) for c in self.ctrl]
+        time.sleep(0.3)
+        for t in self.threads:
+            t.start()
+
+    def _veh(self) -> None:
+        i = 0
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            if self.alive["vehicle"]:
+                self.veh.put("rta/vehicle/observation",
+                             obs_msg(i, time.monotonic() - t0, speed=3.0, monitors=self.monitors))
+                i += 1
+            time.sleep(0.02)
+
+    def _ctl(self, c: str) -> None:
+        i = 0
+        while not self.stop.is_set():
+            if self.alive[c]:
+                self.ctrl[c].put(f"rta/controller/{c}/command", cmd_msg(c, i, who=c))
+                i += 1
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(timeout=1)
+        self.sub.undeclare()
+        for s in [self.veh, self.sub_s, *self.ctrl.values()]:
+            s.close()
+
+
+def recent(out: list[dict], n: int = 10) -> set:
+    return {(m["controller"], m["fallback"]) for m in out[-n:]}
+
+
+@pytest.fixture
+def bridge(tmp_path):
+    port = free_port()
+    p = start_bridge(write_config(tmp_path, port))
+    yield port, p, tmp_path
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+
+
+def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
+    port, proc, tmp = bridge
+    d = Drive(port)
+    try:
+        time.sleep(1.0)
+        assert recent(d.out) == {("performant", False)}
+        st = status(d.veh)
+        assert st["forward"] == "performant" and st["counts"]["suppressed:safety"] > 10
+        # the performant controller's publisher dies: stale -> safety within the maximum age
+        d.alive["performant"] = False
+        t_kill = time.monotonic()
+        deadline = t_kill + 2.0
+        while time.monotonic() < deadline and recent(d.out, 3) != {("safety", False)}:
+            time.sleep(0.005)
+        took = time.monotonic() - t_kill
+        assert recent(d.out, 3) == {("safety", False)}, d.out[-5:]
+        assert took < 0.1 + 0.02 + 0.1, took  # max age + one tick + delivery slack
+        # recovery: it comes back, the greedy reverse switch hands over after the warm-up
+        d.alive["performant"] = True
+        time.sleep(1.5)
+        assert recent(d.out, 5) == {("performant", False)}
+        # the safety controller dies while not in charge: nothing changes
+        d.alive["safety"] = False
+        time.sleep(0.3)
+        assert recent(d.out, 5) == {("performant", False)}
+        # a critical alarm: safety in charge, its commands stale -> fallback published
+        d.monitors = {"occlusion": "CRITICAL"}
+        time.sleep(0.4)
+        assert recent(d.out, 5) == {(None, True)}
+        assert status(d.veh)["fallback_active"] is True
+        d.monitors = {"occlusion": "OK"}
+        d.alive["safety"] = True
+        # bad payloads: rejected, counted per reason, never a crash
+        bad = client(port)
+        for payload in (b"not json", b"[1,2]", json.dumps({"v": 9}).encode(),
+                        b'{"v":1,"seq":1,"stamp_ns":1,"t_s":"x","speed_mps":1,"features":{}}',
+                        b'{"v":1,"seq":1,"stamp_ns":1,"t_s":NaN,"speed_mps":1,"features":{}}',
+                        b"x" * 70000):
+            bad.put("rta/vehicle/observation", payload)
+        bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
+        bad.put("rta/controller/performant/command", cmd_msg("performant", 0))  # out of order
+        time.sleep(0.3)
+        rej = status(bad)["rejected"]
+        for reason in ("observation:malformed", "observation:unknown-version",
+                       "observation:wrong-type", "observation:nan", "observation:oversized",
+                       "command:wrong-controller", "command:out-of-order"):
+            assert rej.get(reason, 0) >= 1, (reason, rej)
+        bad.close()
+        # the vehicle goes silent: observation stale -> safety
+        d.alive["vehicle"] = False
+        time.sleep(0.5)
+        st = status(d.veh)
+        assert st["forward"] == "safety" and st["faults"].get("stale-input", 0) >= 1
+        assert proc.poll() is None
+    finally:
+        d.close()
+    # clean shutdown on SIGTERM, records flushed
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "records flushed" in out, err
+    recs = [json.loads(x) for x in (tmp / "records.jsonl").read_text().splitlines()]
+    assert any(r["reason"] == "stale-input" for r in recs)
+
+
+def test_liveliness_and_status_queryable(bridge) -> None:
+    port, _, _ = bridge
+    s = client(port)
+    try:
+        alive = [str(r.ok.key_expr) for r in s.liveliness().get("rta/bridge/alive", timeout=2.0)
+                 if r.ok is not None]
+        assert alive == ["rta/bridge/alive"]
+        st = status(s)
+        assert st["v"] == 1 and st["forward"] == "safety"  # nothing received yet: fail closed
+    finally:
+        s.close()
+
+
+def test_fails_fast_when_it_cannot_listen_and_restarts(tmp_path) -> None:
+    port = free_port()
+    cfg = write_config(tmp_path, port)
+    p1 = start_bridge(cfg)
+    try:
+        import subprocess
+        import sys
+
+        p2 = subprocess.run([sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
+                            capture_output=True, text=True, timeout=30)
+        assert p2.returncode == 2 and "cannot open the zenoh session" in p2.stderr
+        assert "Traceback" not in p2.stderr
+    finally:
+        p1.send_signal(signal.SIGINT)
+        p1.wait(timeout=10)
+    assert p1.returncode == 0
+    p3 = start_bridge(cfg)  # restart on the same port picks up again
+    s = client(port)
+    try:
+        assert status(s)["v"] == 1
+    finally:
+        s.close()
+        p3.send_signal(signal.SIGTERM)
+        p3.wait(timeout=10)
+
+
+def test_example_runs_vehicle_and_two_controllers() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "run_example.py"
+    r = subprocess.run([sys.executable, str(ex), "--seconds", "6"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    order = summary["order"]
+    # performant drives, the occlusion (2-4 s) hands over to safety, then back to performant
+    i = order.index("performant")
+    assert "safety" in order[i:] and "performant" in order[order.index("safety", i):]
+    assert summary["outputs"] > 100
