@@ -29,12 +29,14 @@ class Drive:
         self.out: list[dict] = []
         self.sub_s = client(port)
         self.sub = self.sub_s.declare_subscriber(
-            "rta/actuator/command", lambda s: self.out.append(json.loads(s.payload.to_bytes())))
+            "rta/actuator/command", lambda s: self.out.append(json.loads(s.payload.to_bytes()))
+        )
         self.alive = {"performant": True, "safety": True, "vehicle": True}
         self.monitors = {"occlusion": "OK"}
         self.stop = threading.Event()
         self.threads = [threading.Thread(target=self._veh, daemon=True)] + [
-            threading.Thread(target=self._ctl, args=(c,), daemon=True) for c in self.ctrl]
+            threading.Thread(target=self._ctl, args=(c,), daemon=True) for c in self.ctrl
+        ]
         time.sleep(0.3)
         for t in self.threads:
             t.start()
@@ -44,8 +46,10 @@ class Drive:
         t0 = time.monotonic()
         while not self.stop.is_set():
             if self.alive["vehicle"]:
-                self.veh.put("rta/vehicle/observation",
-                             obs_msg(i, time.monotonic() - t0, speed=3.0, monitors=self.monitors))
+                self.veh.put(
+                    "rta/vehicle/observation",
+                    obs_msg(i, time.monotonic() - t0, speed=3.0, monitors=self.monitors),
+                )
                 i += 1
             time.sleep(0.02)
 
@@ -114,18 +118,28 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
         d.alive["safety"] = True
         # bad payloads: rejected, counted per reason, never a crash
         bad = client(port)
-        for payload in (b"not json", b"[1,2]", json.dumps({"v": 9}).encode(),
-                        b'{"v":1,"seq":1,"stamp_ns":1,"t_s":"x","speed_mps":1,"features":{}}',
-                        b'{"v":1,"seq":1,"stamp_ns":1,"t_s":NaN,"speed_mps":1,"features":{}}',
-                        b"x" * 70000):
+        for payload in (
+            b"not json",
+            b"[1,2]",
+            json.dumps({"v": 9}).encode(),
+            b'{"v":1,"seq":1,"stamp_ns":1,"t_s":"x","speed_mps":1,"features":{}}',
+            b'{"v":1,"seq":1,"stamp_ns":1,"t_s":NaN,"speed_mps":1,"features":{}}',
+            b"x" * 70000,
+        ):
             bad.put("rta/vehicle/observation", payload)
         bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
         bad.put("rta/controller/performant/command", cmd_msg("performant", 0))  # out of order
         time.sleep(0.3)
         rej = status(bad)["rejected"]
-        for reason in ("observation:malformed", "observation:unknown-version",
-                       "observation:wrong-type", "observation:nan", "observation:oversized",
-                       "command:wrong-controller", "command:out-of-order"):
+        for reason in (
+            "observation:malformed",
+            "observation:unknown-version",
+            "observation:wrong-type",
+            "observation:nan",
+            "observation:oversized",
+            "command:wrong-controller",
+            "command:out-of-order",
+        ):
             assert rej.get(reason, 0) >= 1, (reason, rej)
         bad.close()
         # the vehicle goes silent: observation stale -> safety
@@ -148,8 +162,11 @@ def test_liveliness_and_status_queryable(bridge) -> None:
     port, _, _ = bridge
     s = client(port)
     try:
-        alive = [str(r.ok.key_expr) for r in s.liveliness().get("rta/bridge/alive", timeout=2.0)
-                 if r.ok is not None]
+        alive = [
+            str(r.ok.key_expr)
+            for r in s.liveliness().get("rta/bridge/alive", timeout=2.0)
+            if r.ok is not None
+        ]
         assert alive == ["rta/bridge/alive"]
         st = status(s)
         assert st["v"] == 1 and st["forward"] == "safety"  # nothing received yet: fail closed
@@ -165,8 +182,12 @@ def test_fails_fast_when_it_cannot_listen_and_restarts(tmp_path) -> None:
         import subprocess
         import sys
 
-        p2 = subprocess.run([sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
-                            capture_output=True, text=True, timeout=30)
+        p2 = subprocess.run(
+            [sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert p2.returncode == 2 and "cannot open the zenoh session" in p2.stderr
         assert "Traceback" not in p2.stderr
     finally:
@@ -189,12 +210,170 @@ def test_example_runs_vehicle_and_two_controllers() -> None:
     from pathlib import Path
 
     ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "run_example.py"
-    r = subprocess.run([sys.executable, str(ex), "--seconds", "6"], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ex), "--seconds", "6"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     order = summary["order"]
     # performant drives, the occlusion (2-4 s) hands over to safety, then back to performant
     i = order.index("performant")
-    assert "safety" in order[i:] and "performant" in order[order.index("safety", i):]
+    assert "safety" in order[i:] and "performant" in order[order.index("safety", i) :]
     assert summary["outputs"] > 100
+
+
+def secure_bridge(tmp_path, port: int, zenoh_json5: str | None = None):
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "secure"
+    d = tmp_path / "secure"
+    shutil.copytree(src, d)
+    if zenoh_json5 is not None:
+        (d / "zenoh.json5").write_text(zenoh_json5)
+    cfg = write_config(d, port, extra='config_file = "zenoh.json5"')
+    return start_bridge(cfg)
+
+
+USERS = {
+    u: (u, f"{u}-example-password")
+    for u in ("vehicle", "performant", "safety", "actuator", "guest")
+}
+
+
+def test_secure_config_denies_unauthorised_publishers(tmp_path) -> None:
+    port = free_port()
+    p = secure_bridge(tmp_path, port)
+    sessions = {}
+    try:
+        sessions = {u: client(port, user=cred) for u, cred in USERS.items()}
+        seen = []
+        sub = sessions["actuator"].declare_subscriber(
+            "rta/actuator/command", lambda s: seen.append(json.loads(s.payload.to_bytes()))
+        )
+        time.sleep(0.5)
+        # the guest is authenticated but not authorised: its command and output puts are denied
+        for i in range(20):
+            sessions["vehicle"].put("rta/vehicle/observation", obs_msg(i, i * 0.02))
+            sessions["guest"].put(
+                "rta/controller/performant/command", cmd_msg("performant", 10**6 + i, who="guest")
+            )
+            sessions["guest"].put("rta/actuator/command", b'{"v":1,"controller":"guest"}')
+            sessions["performant"].put(
+                "rta/controller/performant/command", cmd_msg("performant", i, who="performant")
+            )
+            sessions["safety"].put(
+                "rta/controller/safety/command", cmd_msg("safety", i, who="safety")
+            )
+            time.sleep(0.02)
+        time.sleep(0.3)
+        st = status(sessions["vehicle"])
+        # the denial is observed: the guest's commands (seq >= 1e6) never reached the bridge, so
+        # the performant's own sequence numbers were never rejected as out of order
+        assert st["rejected"].get("command:out-of-order", 0) == 0
+        assert seen and all(m.get("controller") != "guest" for m in seen)
+        assert all(m["command"].get("who") != "guest" for m in seen if not m["fallback"])
+        assert {m["controller"] for m in seen} <= {"performant", "safety", None}
+        # an authorised controller cannot publish on another's key either
+        sessions["performant"].put("rta/controller/safety/command", cmd_msg("safety", 10**7))
+        time.sleep(0.1)
+        for i in range(20, 25):
+            sessions["safety"].put("rta/controller/safety/command", cmd_msg("safety", i))
+            time.sleep(0.02)
+        time.sleep(0.2)
+        assert status(sessions["vehicle"])["rejected"].get("command:out-of-order", 0) == 0
+        # a wrong password does not even connect
+        with pytest.raises(zenoh.ZError):
+            client(port, user=("guest", "wrong"))
+        sub.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+
+
+def test_tls_and_mutual_tls(tmp_path) -> None:
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to generate test certificates")
+    d = tmp_path
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=d)
+
+    run(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "1",
+        "-subj",
+        "/CN=rta-test-ca",
+    )
+    (d / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for name in ("server", "client"):
+        run(
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            f"{name}.key",
+            "-out",
+            f"{name}.csr",
+            "-subj",
+            f"/CN={name}",
+        )
+        run(
+            "x509",
+            "-req",
+            "-in",
+            f"{name}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            f"{name}.pem",
+            "-days",
+            "1",
+            "-extfile",
+            "san.ext",
+        )
+    port = free_port()
+    (d / "tls.json5").write_text(
+        '{ transport: { link: { tls: { root_ca_certificate: "${CONFIG_DIR}/ca.pem", '
+        'listen_private_key: "${CONFIG_DIR}/server.key", '
+        'listen_certificate: "${CONFIG_DIR}/server.pem", '
+        "enable_mtls: true } } } }"
+    )
+    cfg = write_config(d, port, extra='config_file = "tls.json5"')
+    cfg.write_text(cfg.read_text().replace(f"tcp/127.0.0.1:{port}", f"tls/127.0.0.1:{port}"))
+    p = start_bridge(cfg)
+    try:
+        tls = {
+            "root_ca_certificate": str(d / "ca.pem"),
+            "connect_private_key": str(d / "client.key"),
+            "connect_certificate": str(d / "client.pem"),
+            "enable_mtls": True,
+        }
+        s = client(port, tls=tls)
+        try:
+            assert status(s)["v"] == 1  # a query answered over mutual TLS
+        finally:
+            s.close()
+        with pytest.raises(zenoh.ZError):  # no client certificate: refused
+            client(port, tls={"root_ca_certificate": str(d / "ca.pem")})
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)

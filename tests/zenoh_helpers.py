@@ -11,9 +11,17 @@ import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 NOMINAL = dict(
-    road_type=0.0, road_curvature=0.0, traffic_signs=0.0, traffic_density=2.0, cloudiness=10.0,
-    precipitation=10.0, precipitation_deposits=10.0, sun_altitude=45.0,
-    camera_center_failed=0.0, camera_left_failed=0.0, camera_right_failed=0.0,
+    road_type=0.0,
+    road_curvature=0.0,
+    traffic_signs=0.0,
+    traffic_density=2.0,
+    cloudiness=10.0,
+    precipitation=10.0,
+    precipitation_deposits=10.0,
+    sun_altitude=45.0,
+    camera_center_failed=0.0,
+    camera_left_failed=0.0,
+    camera_right_failed=0.0,
 )
 
 
@@ -23,7 +31,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def client(port: int, user: tuple[str, str] | None = None, tls: dict | None = None) -> zenoh.Session:
+def client(
+    port: int, user: tuple[str, str] | None = None, tls: dict | None = None
+) -> zenoh.Session:
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -40,15 +50,18 @@ def client(port: int, user: tuple[str, str] | None = None, tls: dict | None = No
 
 def write_config(tmp: Path, port: int, extra: str = "", arbiter: str | None = None) -> Path:
     arb = tmp / "arbiter.toml"
-    arb.write_text(arbiter or (
-        'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n'
-        '[switching]\nwarmup_s = 0.2\nhandover_speed_mps = 20.0\n'
-    ))
+    arb.write_text(
+        arbiter
+        or (
+            'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n'
+            "[switching]\nwarmup_s = 0.2\nhandover_speed_mps = 20.0\n"
+        )
+    )
     cfg = tmp / "bridge.toml"
     cfg.write_text(
         f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n{extra}\n'
-        '[limits]\nrate_hz = 50.0\nobservation_max_age_ms = 200.0\ncommand_max_age_ms = 100.0\n'
-        'status_hz = 20.0\n'
+        "[limits]\nrate_hz = 50.0\nobservation_max_age_ms = 200.0\ncommand_max_age_ms = 100.0\n"
+        "status_hz = 20.0\n"
         f'[arbiter]\nconfig = "{arb.name}"\nrecords_path = "{tmp / "records.jsonl"}"\n'
     )
     return cfg
@@ -57,7 +70,10 @@ def write_config(tmp: Path, port: int, extra: str = "", arbiter: str | None = No
 def start_bridge(cfg: Path) -> subprocess.Popen[str]:
     p = subprocess.Popen(
         [sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
     )
     assert p.stdout is not None
     line = p.stdout.readline()
@@ -70,14 +86,28 @@ def start_bridge(cfg: Path) -> subprocess.Popen[str]:
 def obs_msg(seq: int, t: float, **over) -> bytes:
     f = dict(NOMINAL)
     f.update({k: v for k, v in over.items() if k in f})
-    m = {"v": 1, "seq": seq, "stamp_ns": time.time_ns(), "t_s": t, "speed_mps": over.get("speed", 5.0),
-         "features": f, "monitors": over.get("monitors", {"occlusion": "OK"})}
+    m = {
+        "v": 1,
+        "seq": seq,
+        "stamp_ns": time.time_ns(),
+        "t_s": t,
+        "speed_mps": over.get("speed", 5.0),
+        "features": f,
+        "monitors": over.get("monitors", {"occlusion": "OK"}),
+    }
     return json.dumps(m).encode()
 
 
 def cmd_msg(controller: str, seq: int, **cmd) -> bytes:
-    return json.dumps({"v": 1, "controller": controller, "seq": seq, "stamp_ns": time.time_ns(),
-                       "command": cmd or {"throttle": 0.3}}).encode()
+    return json.dumps(
+        {
+            "v": 1,
+            "controller": controller,
+            "seq": seq,
+            "stamp_ns": time.time_ns(),
+            "command": cmd or {"throttle": 0.3},
+        }
+    ).encode()
 
 
 def status(s: zenoh.Session) -> dict:

@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 
-def session(port: int):  # noqa: ANN201
+def session(port: int):
     import zenoh
 
     c = zenoh.Config()
@@ -36,16 +36,37 @@ def session(port: int):  # noqa: ANN201
 
 def vehicle(port: int, seconds: float) -> None:
     s = session(port)
-    f = dict(road_type=0.0, road_curvature=0.0, traffic_signs=0.0, traffic_density=2.0,
-             cloudiness=10.0, precipitation=10.0, precipitation_deposits=10.0, sun_altitude=45.0,
-             camera_center_failed=0.0, camera_left_failed=0.0, camera_right_failed=0.0)
+    f = dict(
+        road_type=0.0,
+        road_curvature=0.0,
+        traffic_signs=0.0,
+        traffic_density=2.0,
+        cloudiness=10.0,
+        precipitation=10.0,
+        precipitation_deposits=10.0,
+        sun_altitude=45.0,
+        camera_center_failed=0.0,
+        camera_left_failed=0.0,
+        camera_right_failed=0.0,
+    )
     t0 = time.monotonic()
     i = 0
     while (t := time.monotonic() - t0) < seconds:
         occ = "CRITICAL" if 2.0 <= t < 4.0 else "OK"
-        s.put("rta/vehicle/observation", json.dumps({
-            "v": 1, "seq": i, "stamp_ns": time.time_ns(), "t_s": t, "speed_mps": 4.0,
-            "features": f, "monitors": {"occlusion": occ}}).encode())
+        s.put(
+            "rta/vehicle/observation",
+            json.dumps(
+                {
+                    "v": 1,
+                    "seq": i,
+                    "stamp_ns": time.time_ns(),
+                    "t_s": t,
+                    "speed_mps": 4.0,
+                    "features": f,
+                    "monitors": {"occlusion": occ},
+                }
+            ).encode(),
+        )
         i += 1
         time.sleep(0.05)
     s.close()
@@ -56,9 +77,18 @@ def controller(port: int, name: str, seconds: float) -> None:
     t0 = time.monotonic()
     i = 0
     while time.monotonic() - t0 < seconds:
-        s.put(f"rta/controller/{name}/command", json.dumps({
-            "v": 1, "controller": name, "seq": i, "stamp_ns": time.time_ns(),
-            "command": {"throttle": 0.5 if name == "performant" else 0.2, "steer": 0.0}}).encode())
+        s.put(
+            f"rta/controller/{name}/command",
+            json.dumps(
+                {
+                    "v": 1,
+                    "controller": name,
+                    "seq": i,
+                    "stamp_ns": time.time_ns(),
+                    "command": {"throttle": 0.5 if name == "performant" else 0.2, "steer": 0.0},
+                }
+            ).encode(),
+        )
         i += 1
         time.sleep(0.02)
     s.close()
@@ -81,19 +111,25 @@ def main() -> int:
         port = sk.getsockname()[1]
     tmp = Path(tempfile.mkdtemp())
     (tmp / "arbiter.toml").write_text(
-        'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n[switching]\nwarmup_s = 0.3\n')
+        'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n[switching]\nwarmup_s = 0.3\n'
+    )
     (tmp / "bridge.toml").write_text(
         f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-        f'[arbiter]\nconfig = "arbiter.toml"\n')
-    bridge = subprocess.Popen([sys.executable, "-m", "rta_zenoh", "--config", str(tmp / "bridge.toml")],
-                              cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        f'[arbiter]\nconfig = "arbiter.toml"\n'
+    )
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "rta_zenoh", "--config", str(tmp / "bridge.toml")],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert bridge.stdout is not None
     print(bridge.stdout.readline().strip())
     act = session(port)
     seen: list[tuple[float, str]] = []
     t0 = time.monotonic()
 
-    def on_out(sample) -> None:  # noqa: ANN001
+    def on_out(sample) -> None:
         m = json.loads(sample.payload.to_bytes())
         who = "FALLBACK" if m["fallback"] else m["controller"]
         if not seen or seen[-1][1] != who:
@@ -101,8 +137,21 @@ def main() -> int:
         seen.append((time.monotonic() - t0, who))
 
     sub = act.declare_subscriber("rta/actuator/command", on_out)
-    procs = [subprocess.Popen([sys.executable, __file__, "--role", r, "--port", str(port),
-                               "--seconds", str(a.seconds)]) for r in ("performant", "safety", "vehicle")]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--role",
+                r,
+                "--port",
+                str(port),
+                "--seconds",
+                str(a.seconds),
+            ]
+        )
+        for r in ("performant", "safety", "vehicle")
+    ]
     for p in procs:
         p.wait()
     sub.undeclare()
@@ -110,8 +159,14 @@ def main() -> int:
     bridge.send_signal(signal.SIGTERM)
     bridge.wait(timeout=10)
     drivers = [w for _, w in seen]
-    print(json.dumps({"outputs": len(seen), "order": [d for i, d in enumerate(drivers)
-                                                      if i == 0 or drivers[i - 1] != d]}))
+    print(
+        json.dumps(
+            {
+                "outputs": len(seen),
+                "order": [d for i, d in enumerate(drivers) if i == 0 or drivers[i - 1] != d],
+            }
+        )
+    )
     return 0
 
 

@@ -44,8 +44,10 @@ def run(args: argparse.Namespace) -> int:
         if dbc_path is not None:
             db, skips = load_dbc(dbc_path, strict=args.strict_dbc or smap.dbc.strict)
             for skip in skips:
-                print(f"rta replay: {dbc_path}: skipped line {skip.line}: {skip.reason}",
-                      file=sys.stderr)
+                print(
+                    f"rta replay: {dbc_path}: skipped line {skip.line}: {skip.reason}",
+                    file=sys.stderr,
+                )
         cfg = load_config(args.config) if args.config else None
         rep = replay(args.log, smap, db, config=cfg, realtime=args.realtime, records=args.records)
     except ConfigError as exc:

@@ -64,7 +64,10 @@ def zenoh_config(cfg: BridgeConfig) -> Any:
         if z.config_file:
             p = Path(z.config_file)
             p = p if p.is_absolute() else Path(cfg.base_dir) / p
-            c = zenoh.Config.from_file(str(p))
+            # ${CONFIG_DIR} in the JSON5 file stands for its own folder (certificates,
+            # credential dictionaries next to it)
+            text = p.read_text(encoding="utf-8").replace("${CONFIG_DIR}", str(p.parent.resolve()))
+            c = zenoh.Config.from_json5(text)
         else:
             c = zenoh.Config()
         c.insert_json5("mode", json.dumps(z.mode))
@@ -149,6 +152,7 @@ class Bridge:
 
         self._entities.append(s.declare_subscriber(k.observation, on_obs))
         for c in self.controllers:
+
             def on_cmd(sample: Any, c: str = c) -> None:
                 data = sample.payload.to_bytes()
                 with self._lock:
@@ -170,7 +174,7 @@ class Bridge:
         self._token = s.liveliness().declare_token(k.liveliness)
         if self.cfg.arbiter.records_path:
             try:
-                self._file = open(self.cfg.arbiter.records_path, "a", encoding="utf-8")  # noqa: SIM115
+                self._file = open(self.cfg.arbiter.records_path, "a", encoding="utf-8")
             except OSError as exc:
                 raise BridgeError(f"{self.cfg.arbiter.records_path}: cannot open ({exc})") from exc
         records = RecordWriter(_Publish(rec_pub, self._file))  # type: ignore[arg-type]
@@ -267,22 +271,39 @@ class Bridge:
             if d.forward == self.safety:
                 self.fallback_active = True
                 self._out_seq += 1
-                self._out.put(encode({
-                    "controller": None, "seq": self._out_seq, "stamp_ns": time.time_ns(),
-                    "fallback": True, "command": json.loads(self.cfg.fallback.payload),
-                    "trigger": trigger, "reason": d.reason.value,
-                }))
+                self._out.put(
+                    encode(
+                        {
+                            "controller": None,
+                            "seq": self._out_seq,
+                            "stamp_ns": time.time_ns(),
+                            "fallback": True,
+                            "command": json.loads(self.cfg.fallback.payload),
+                            "trigger": trigger,
+                            "reason": d.reason.value,
+                        }
+                    )
+                )
                 self.counts["fallback"] += 1
             else:
                 self.counts["no-fresh-command"] += 1
             return
         self.fallback_active = False
         self._out_seq += 1
-        self._out.put(encode({
-            "controller": cmd.controller, "seq": self._out_seq, "source_seq": cmd.seq,
-            "stamp_ns": time.time_ns(), "fallback": False, "command": cmd.command,
-            "trigger": trigger, "reason": d.reason.value,
-        }))
+        self._out.put(
+            encode(
+                {
+                    "controller": cmd.controller,
+                    "seq": self._out_seq,
+                    "source_seq": cmd.seq,
+                    "stamp_ns": time.time_ns(),
+                    "fallback": False,
+                    "command": cmd.command,
+                    "trigger": trigger,
+                    "reason": d.reason.value,
+                }
+            )
+        )
         self.counts[f"forwarded:{cmd.controller}"] += 1
 
     def run(self) -> None:
@@ -347,8 +368,11 @@ def run_daemon(cfg: BridgeConfig) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     z = cfg.zenoh
-    print(f"rta bridge: {z.mode} on {z.listen or z.connect}; controllers {b.controllers}; "
-          f"output {cfg.keys.output}", flush=True)
+    print(
+        f"rta bridge: {z.mode} on {z.listen or z.connect}; controllers {b.controllers}; "
+        f"output {cfg.keys.output}",
+        flush=True,
+    )
     try:
         b.run()
     finally:

@@ -15,7 +15,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-DEFAULT_CONFIG = '''# rta bridge default configuration (rta bridge --print-default-config)
+DEFAULT_CONFIG = """# rta bridge default configuration (rta bridge --print-default-config)
 
 [zenoh]
 mode = "router"                  # router (no zenohd needed) | peer | client (connect to a router)
@@ -47,7 +47,7 @@ payload = '{"type": "stop", "decel_mps2": 3.0}'
 [arbiter]
 config = ""                      # arbiter TOML (empty: the defaults)
 records_path = ""                # also write decision records to this file
-'''
+"""
 
 
 @dataclass(frozen=True, slots=True)

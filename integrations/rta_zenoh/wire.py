@@ -72,8 +72,11 @@ def parse_observation(payload: bytes, max_bytes: int) -> tuple[int, dict[str, An
     obj = _load(payload, max_bytes)
     seq = _int(obj, "seq")
     _int(obj, "stamp_ns")
-    obs = {k: obj[k] for k in ("t_s", "speed_mps", "features", "monitors", "segment",
-                               "segment_remaining_m") if k in obj}
+    obs: dict[str, Any] = {
+        k: obj[k]
+        for k in ("t_s", "speed_mps", "features", "monitors", "segment", "segment_remaining_m")
+        if k in obj
+    }
     for k in ("t_s", "speed_mps"):
         if isinstance(obs.get(k), bool) or not isinstance(obs.get(k), (int, float)):
             raise WireError("wrong-type", f"{k} must be a number")
@@ -85,8 +88,9 @@ def parse_observation(payload: bytes, max_bytes: int) -> tuple[int, dict[str, An
 def parse_command(payload: bytes, max_bytes: int, controller: str) -> Command:
     obj = _load(payload, max_bytes)
     if obj.get("controller") != controller:
-        raise WireError("wrong-controller",
-                        f"controller {obj.get('controller')!r} on the key of {controller!r}")
+        raise WireError(
+            "wrong-controller", f"controller {obj.get('controller')!r} on the key of {controller!r}"
+        )
     cmd = obj.get("command")
     if not isinstance(cmd, dict):
         raise WireError("wrong-type", "command must be an object")
