@@ -23,10 +23,11 @@ FEATURES = {
 
 
 def vehicle_stream():
-    """20 Hz for 30 s; the centre camera is occluded from 8 s to 14 s."""
+    """20 Hz for 30 s; the centre camera is occluded from 8 s to 14 s; the weather drifts."""
     speed = 3.0
     for i in range(600):
         t = i * 0.05
+        FEATURES["cloudiness"] = 20 + 5 * int(t // 5)  # a weather event every 5 s
         yield t, speed, 8.0 <= t < 14.0
 
 

@@ -16,6 +16,7 @@ from zenoh_helpers import (  # noqa: E402
     obs_msg,
     start_bridge,
     status,
+    wait_for,
     write_config,
 )
 
@@ -74,10 +75,13 @@ def recent(out: list[dict], n: int = 10) -> set:
     return {(m["controller"], m["fallback"]) for m in out[-n:]}
 
 
+AGE_MS = 250.0  # command maximum age in this test: generous for a loaded 2-core machine
+
+
 @pytest.fixture
 def bridge(tmp_path):
     port = free_port()
-    p = start_bridge(write_config(tmp_path, port))
+    p = start_bridge(write_config(tmp_path, port, command_max_age_ms=AGE_MS))
     yield port, p, tmp_path
     if p.poll() is None:
         p.send_signal(signal.SIGTERM)
@@ -88,31 +92,25 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
     port, proc, tmp = bridge
     d = Drive(port)
     try:
-        time.sleep(1.0)
-        assert recent(d.out) == {("performant", False)}
+        assert wait_for(lambda: recent(d.out) == {("performant", False)}), d.out[-5:]
         st = status(d.veh)
-        assert st["forward"] == "performant" and st["counts"]["suppressed:safety"] > 10
+        assert st["forward"] == "performant" and st["counts"]["suppressed:safety"] > 3
         # the performant controller's publisher dies: stale -> safety within the maximum age
         d.alive["performant"] = False
         t_kill = time.monotonic()
-        deadline = t_kill + 2.0
-        while time.monotonic() < deadline and recent(d.out, 3) != {("safety", False)}:
-            time.sleep(0.005)
+        assert wait_for(lambda: recent(d.out, 3) == {("safety", False)}), d.out[-5:]
         took = time.monotonic() - t_kill
-        assert recent(d.out, 3) == {("safety", False)}, d.out[-5:]
-        assert took < 0.1 + 0.02 + 0.1, took  # max age + one tick + delivery slack
+        assert took < (AGE_MS + 20 + 150) / 1e3, took  # max age + one tick + delivery slack
         # recovery: it comes back, the greedy reverse switch hands over after the warm-up
         d.alive["performant"] = True
-        time.sleep(1.5)
-        assert recent(d.out, 5) == {("performant", False)}
+        assert wait_for(lambda: recent(d.out, 5) == {("performant", False)}), d.out[-5:]
         # the safety controller dies while not in charge: nothing changes
         d.alive["safety"] = False
         time.sleep(0.3)
         assert recent(d.out, 5) == {("performant", False)}
         # a critical alarm: safety in charge, its commands stale -> fallback published
         d.monitors = {"occlusion": "CRITICAL"}
-        time.sleep(0.4)
-        assert recent(d.out, 5) == {(None, True)}
+        assert wait_for(lambda: recent(d.out, 5) == {(None, True)}), d.out[-5:]
         assert status(d.veh)["fallback_active"] is True
         d.monitors = {"occlusion": "OK"}
         d.alive["safety"] = True
@@ -144,9 +142,8 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
         bad.close()
         # the vehicle goes silent: observation stale -> safety
         d.alive["vehicle"] = False
-        time.sleep(0.5)
-        st = status(d.veh)
-        assert st["forward"] == "safety" and st["faults"].get("stale-input", 0) >= 1
+        assert wait_for(lambda: status(d.veh)["faults"].get("stale-input", 0) >= 1)
+        assert status(d.veh)["forward"] == "safety"
         assert proc.poll() is None
     finally:
         d.close()

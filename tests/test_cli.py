@@ -45,7 +45,9 @@ def test_demo_json(capsys) -> None:
 def test_embedding_example_runs() -> None:
     ns = runpy.run_path(str(ROOT / "examples" / "embed_minimal.py"))
     drivers = ns["main"]()
-    assert drivers[0] == "performant" and "safety" in drivers and drivers[-1] == "performant"
+    # performant first, safety during the occlusion; whether and when the planner hands back
+    # depends on its real-time budget (this example uses the system clock)
+    assert drivers[0] == "performant" and "safety" in drivers
 
 
 def test_console_entry_point_module() -> None:

@@ -48,7 +48,8 @@ def client(
     return zenoh.open(c)
 
 
-def write_config(tmp: Path, port: int, extra: str = "", arbiter: str | None = None) -> Path:
+def write_config(tmp: Path, port: int, extra: str = "", arbiter: str | None = None,
+                 command_max_age_ms: float = 100.0) -> Path:
     arb = tmp / "arbiter.toml"
     arb.write_text(
         arbiter
@@ -115,3 +116,12 @@ def status(s: zenoh.Session) -> dict:
         if r.ok is not None:
             return json.loads(r.ok.payload.to_bytes())
     raise AssertionError("no status reply")
+
+
+def wait_for(cond, timeout: float = 3.0) -> bool:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return bool(cond())
