@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, write_config  # noqa: E402
 
-RELAY = r'''
+RELAY = r"""
 import json, sys, time, zenoh
 port = int(sys.argv[1])
 c = zenoh.Config(); c.insert_json5("mode", '"router"'); c.insert_json5("scouting/multicast/enabled", "false")
@@ -42,7 +42,7 @@ print("relay ready", flush=True)
 sys.stdin.read()
 sub.undeclare()
 s.close()
-'''
+"""
 
 
 def rss_kb(pid: int) -> int:
@@ -69,11 +69,17 @@ def measure(port: int, n: int, with_cmd: bool) -> np.ndarray:
     sub = out.declare_subscriber("rta/actuator/command", on_out)
     import zenoh
 
-    vpub = veh.declare_publisher("rta/vehicle/observation", express=True,
-                                 priority=zenoh.Priority.REAL_TIME)
-    cp = None if ctl is None else {
-        c: ctl.declare_publisher(f"rta/controller/{c}/command", express=True)
-        for c in ("performant", "safety")}
+    vpub = veh.declare_publisher(
+        "rta/vehicle/observation", express=True, priority=zenoh.Priority.REAL_TIME
+    )
+    cp = (
+        None
+        if ctl is None
+        else {
+            c: ctl.declare_publisher(f"rta/controller/{c}/command", express=True)
+            for c in ("performant", "safety")
+        }
+    )
     time.sleep(0.5)
     for i in range(n):
         if cp is not None:
@@ -113,8 +119,9 @@ def soak(port: int, seconds: float, max_age_ms: float) -> dict[str, float]:
     i = 0
     sent = 0
     while (el := time.perf_counter() - t0) < seconds:
-        ctl.put("rta/controller/performant/command",
-                cmd_msg("performant", i, sent_ns=time.time_ns()))
+        ctl.put(
+            "rta/controller/performant/command", cmd_msg("performant", i, sent_ns=time.time_ns())
+        )
         ctl.put("rta/controller/safety/command", cmd_msg("safety", i, sent_ns=time.time_ns()))
         veh.put("rta/vehicle/observation", obs_msg(i, el))
         sent += 1
@@ -127,9 +134,15 @@ def soak(port: int, seconds: float, max_age_ms: float) -> dict[str, float]:
     for s in (veh, ctl, out):
         s.close()
     a = np.asarray(ages)
-    return {"observations_sent": sent, "outputs": outs[0], "rate_hz": sent / seconds,
-            "command_age_p50_ms": float(np.percentile(a, 50)), "command_age_p99_ms": float(np.percentile(a, 99)),
-            "command_age_max_ms": float(a.max()), "late_beyond_budget": int((a > max_age_ms).sum())}
+    return {
+        "observations_sent": sent,
+        "outputs": outs[0],
+        "rate_hz": sent / seconds,
+        "command_age_p50_ms": float(np.percentile(a, 50)),
+        "command_age_p99_ms": float(np.percentile(a, 99)),
+        "command_age_max_ms": float(a.max()),
+        "late_beyond_budget": int((a > max_age_ms).sum()),
+    }
 
 
 def main() -> None:
@@ -138,8 +151,12 @@ def main() -> None:
     ap.add_argument("--soak", type=float, default=60.0)
     args = ap.parse_args()
     port = free_port()
-    relay = subprocess.Popen([sys.executable, "-c", RELAY, str(port)], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, text=True)
+    relay = subprocess.Popen(
+        [sys.executable, "-c", RELAY, str(port)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert relay.stdout is not None
     relay.stdout.readline()
     bare = measure(port, args.n, with_cmd=False)
@@ -161,9 +178,15 @@ def main() -> None:
         b.send_signal(signal.SIGTERM)
         b.wait(timeout=10)
     print("| path | p50 us | p99 us | n |\n|---|---|---|---|")
-    print(f"| bare zenoh relay (subscribe, republish) | {np.percentile(bare, 50):.0f} | {np.percentile(bare, 99):.0f} | {len(bare)} |")
-    print(f"| rta bridge: observation in -> command out | {np.percentile(lat, 50):.0f} | {np.percentile(lat, 99):.0f} | {len(lat)} |")
-    print(f"\nratio p50 {np.percentile(lat, 50) / np.percentile(bare, 50):.2f}, p99 {np.percentile(lat, 99) / np.percentile(bare, 99):.2f}")
+    print(
+        f"| bare zenoh relay (subscribe, republish) | {np.percentile(bare, 50):.0f} | {np.percentile(bare, 99):.0f} | {len(bare)} |"
+    )
+    print(
+        f"| rta bridge: observation in -> command out | {np.percentile(lat, 50):.0f} | {np.percentile(lat, 99):.0f} | {len(lat)} |"
+    )
+    print(
+        f"\nratio p50 {np.percentile(lat, 50) / np.percentile(bare, 50):.2f}, p99 {np.percentile(lat, 99) / np.percentile(bare, 99):.2f}"
+    )
     print(f"\nsoak: {json.dumps(sk)}")
     print(f"bridge RSS before soak {rss0 / 1024:.1f} MiB, after {rss1 / 1024:.1f} MiB")
 

@@ -20,9 +20,19 @@ from rta_sdk.planning.ds_model import FeatureNames, ScoreFn, Segment
 from rta_sdk.surrogate.onnx import OnnxSurrogate
 from rta_sdk.surrogate.table import TableSurrogate
 
-F = dict(road_type=0.0, road_curvature=0.0, traffic_signs=0.0, traffic_density=2.0,
-         cloudiness=10.0, precipitation=10.0, precipitation_deposits=10.0, sun_altitude=45.0,
-         camera_center_failed=0.0, camera_left_failed=0.0, camera_right_failed=0.0)
+F = dict(
+    road_type=0.0,
+    road_curvature=0.0,
+    traffic_signs=0.0,
+    traffic_density=2.0,
+    cloudiness=10.0,
+    precipitation=10.0,
+    precipitation_deposits=10.0,
+    sun_altitude=45.0,
+    camera_center_failed=0.0,
+    camera_left_failed=0.0,
+    camera_right_failed=0.0,
+)
 
 
 def main() -> None:
@@ -38,8 +48,14 @@ def main() -> None:
     fn.lookup(seg, w, 2.0, (0, 0, 0))
     rows = [
         ("ONNX surrogate, one state (score)", summary_us(timeit_ns(lambda: sur.score(F), args.n))),
-        ("table surrogate (test/example), one state", summary_us(timeit_ns(lambda: tab.score(F), args.n))),
-        ("planner score table lookup (hit)", summary_us(timeit_ns(lambda: fn.lookup(seg, w, 2.0, (0, 0, 0)), args.n))),
+        (
+            "table surrogate (test/example), one state",
+            summary_us(timeit_ns(lambda: tab.score(F), args.n)),
+        ),
+        (
+            "planner score table lookup (hit)",
+            summary_us(timeit_ns(lambda: fn.lookup(seg, w, 2.0, (0, 0, 0)), args.n)),
+        ),
     ]
     print(f"# surrogate, {machine()}\n")
     print(table(rows))

@@ -78,6 +78,8 @@ class ScoreFn:
 
     __slots__ = ("_batch", "_cache", "_grid", "_levels", "_names", "_order", "_surrogate", "calls")
 
+    BLOCK = 160  # rows per batched fill (27 weather cells x 5 traffic levels fit)
+
     def __init__(
         self,
         surrogate: object,
@@ -130,6 +132,13 @@ class ScoreFn:
         if not rows:
             return
         self.calls += 1
+        # one fixed batch shape: onnxruntime re-plans its memory for every new input shape,
+        # which made the first call at each new size take milliseconds
+        n = len(rows)
+        block = self.BLOCK
+        while block < n:
+            block *= 2
+        rows.extend([rows[-1]] * (block - n))
         perf, col, _ = self._batch(np.asarray(rows, dtype=np.float64))  # type: ignore[misc]
         for i, k in enumerate(keys):
             self._cache[k] = tuple(

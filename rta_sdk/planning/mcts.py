@@ -17,6 +17,7 @@ with the iteration count, elapsed time and why the search stopped.
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
@@ -158,6 +159,29 @@ class MCTS(Generic[S, A]):
         deadline = None if budget_ms is None else start + int(budget_ms * 1e6)
         it = 0
         stopped = "iterations"
+        # the cyclic garbage collector's full passes over a large tree took tens of ms and
+        # broke the deadline; tree nodes hold no cycles, so it is paused during a search
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            it, stopped = self._loop(root, state, deadline, max_iterations, cancel)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        elapsed = (clock.now_ns() - start) / 1e6
+        return self._result(root, it, elapsed, stopped)
+
+    def _loop(
+        self,
+        root: _Node,
+        state: S,
+        deadline: int | None,
+        max_iterations: int | None,
+        cancel: Cancel | None,
+    ) -> tuple[int, str]:
+        clock = self.clock
+        it = 0
+        stopped = "iterations"
         while True:
             if cancel is not None and cancel.is_set():
                 stopped = "cancelled"
@@ -170,8 +194,7 @@ class MCTS(Generic[S, A]):
                 break
             self._iterate(root, state)
             it += 1
-        elapsed = (clock.now_ns() - start) / 1e6
-        return self._result(root, it, elapsed, stopped)
+        return it, stopped
 
     def search(
         self,
