@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, write_config  # noqa: E402
+from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, write_config
 
 RELAY = r"""
 import json, sys, time, zenoh
@@ -59,7 +59,7 @@ def measure(port: int, n: int, with_cmd: bool) -> np.ndarray:
     pending: dict[int, float] = {}
     ev = threading.Event()
 
-    def on_out(sample) -> None:  # noqa: ANN001
+    def on_out(sample) -> None:
         m = json.loads(sample.payload.to_bytes())
         if m.get("trigger") == "observation" and pending:
             t = pending.pop(next(iter(pending)))
@@ -107,7 +107,7 @@ def soak(port: int, seconds: float, max_age_ms: float) -> dict[str, float]:
     ages: list[float] = []
     outs = [0]
 
-    def on_out(sample) -> None:  # noqa: ANN001
+    def on_out(sample) -> None:
         m = json.loads(sample.payload.to_bytes())
         outs[0] += 1
         if not m["fallback"] and "sent_ns" in m["command"]:

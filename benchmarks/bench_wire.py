@@ -35,7 +35,7 @@ OBS = {
 }
 
 
-def per_call_us(fn, n: int = 20000) -> float:  # noqa: ANN001
+def per_call_us(fn, n: int = 20000) -> float:
     t = time.perf_counter()
     for _ in range(n):
         fn()

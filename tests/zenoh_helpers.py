@@ -118,7 +118,7 @@ def status(s: zenoh.Session) -> dict:
     raise AssertionError("no status reply")
 
 
-def wait_for(cond, timeout: float = 3.0) -> bool:  # noqa: ANN001
+def wait_for(cond, timeout: float = 3.0) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if cond():

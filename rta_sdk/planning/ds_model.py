@@ -134,11 +134,11 @@ class ScoreFn:
         self.calls += 1
         # one fixed batch shape: onnxruntime re-plans its memory for every new input shape,
         # which made the first call at each new size take milliseconds
-        n = len(rows)
+        count = len(rows)
         block = self.BLOCK
-        while block < n:
+        while block < count:
             block *= 2
-        rows.extend([rows[-1]] * (block - n))
+        rows.extend([rows[-1]] * (block - count))
         perf, col, _ = self._batch(np.asarray(rows, dtype=np.float64))  # type: ignore[misc]
         for i, k in enumerate(keys):
             self._cache[k] = tuple(
