@@ -93,8 +93,9 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
     d = Drive(port)
     try:
         assert wait_for(lambda: recent(d.out) == {("performant", False)}), d.out[-5:]
-        st = status(d.veh)
-        assert st["forward"] == "performant" and st["counts"]["suppressed:safety"] > 3
+        # the safety controller's commands arrive too, and are suppressed
+        assert wait_for(lambda: status(d.veh)["counts"].get("suppressed:safety", 0) > 3)
+        assert status(d.veh)["forward"] == "performant"
         # the performant controller's publisher dies: stale -> safety within the maximum age
         d.alive["performant"] = False
         t_kill = time.monotonic()
