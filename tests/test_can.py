@@ -254,6 +254,49 @@ def test_live_gateway_forwards_only_controller_in_charge(smap, db) -> None:
             gw.close()
 
 
+def test_live_gateway_silent_controller_goes_stale(smap, db) -> None:
+    chan = f"rta-silent-{time.monotonic_ns()}"
+    with (
+        can.Bus(interface="virtual", channel=chan + "in") as veh,
+        can.Bus(interface="virtual", channel=chan + "in") as gw_in,
+        can.Bus(interface="virtual", channel=chan + "out") as gw_out,
+    ):
+        arb = Arbiter(
+            arbiter_config(
+                smap, load_config({"strategy": "simplex", "surrogate": {"kind": "table"}})
+            )
+        )
+        gw = CanGateway(smap, db, arb, gw_in, gw_out, max_command_age_ms=100.0)
+        try:
+
+            def sensors() -> None:
+                veh.send(speed_frame(0, 10.0))
+                veh.send(wheel_frame(0, 0xB0, 10.0))
+                veh.send(wheel_frame(0, 0xB2, 10.0))
+
+            for _ in range(5):
+                sensors()
+                veh.send(can.Message(arbitration_id=0x2E4, data=b"\x01", is_extended_id=False))
+                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
+                time.sleep(0.02)
+                d = gw.poll()
+            assert d.forward == "performant"
+            # the performant controller falls silent; the sensors and the safety controller go on
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 0.5:
+                sensors()
+                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
+                time.sleep(0.02)
+                d = gw.poll()
+                if d.forward == "safety":
+                    break
+            took = time.monotonic() - t0
+            assert d.forward == "safety" and d.reason.value == "critical-alarm"
+            assert took < 0.1 + 0.1, took  # within its maximum age (+ a poll and slack)
+        finally:
+            gw.close()
+
+
 def test_replay_cli_report(tmp_path, capsys) -> None:
     log = write_log(tmp_path / "d.log", drive())
     rc = main(

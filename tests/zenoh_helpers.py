@@ -48,8 +48,13 @@ def client(
     return zenoh.open(c)
 
 
-def write_config(tmp: Path, port: int, extra: str = "", arbiter: str | None = None,
-                 command_max_age_ms: float = 100.0) -> Path:
+def write_config(
+    tmp: Path,
+    port: int,
+    extra: str = "",
+    arbiter: str | None = None,
+    command_max_age_ms: float = 100.0,
+) -> Path:
     arb = tmp / "arbiter.toml"
     arb.write_text(
         arbiter

@@ -2,7 +2,9 @@
 that re-transmits only the command frames of the controller whose commands are to be
 forwarded now (``Decision.forward``). Every other controller's command frame is suppressed
 and counted; a command frame older than ``max_command_age_ms`` when it would be sent is
-dropped and counted.
+dropped and counted. A controller in charge whose command frames stop (none within
+``max_command_age_ms``) is stale: the ``active_commands`` monitor turns CRITICAL and the
+arbiter switches forward.
 
 One owner per bus. Received frames go through a bounded queue (latest frames win when it is
 full, and the overflow is counted). Use as a context manager; works with any python-can
@@ -11,6 +13,7 @@ interface (the tests use ``virtual`` and ``udp_multicast``).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections import Counter, deque
@@ -18,6 +21,7 @@ from types import TracebackType
 from typing import Any
 
 from rta_sdk import Arbiter, Decision
+from rta_sdk.types import Assessment, Verdict
 
 from .decode import FrameDecoder, ObservationBuilder
 from .mapping import SignalMap
@@ -46,6 +50,7 @@ class CanGateway:
         self.max_cmd_age_s = max_command_age_ms / 1e3
         self._q: deque[Any] = deque(maxlen=queue_size)
         self._lock = threading.Lock()
+        self._last_cmd: dict[str, float] = {}
         self.counts: Counter[str] = Counter()
         self.decision: Decision | None = None
         self._stop = threading.Event()
@@ -73,9 +78,25 @@ class CanGateway:
             if msg.arbitration_id in self._cmd:
                 cmds.append((rx, msg))
             self.decoder.feed(t, msg.arbitration_id, bytes(msg.data), bool(msg.is_error_frame))
-        d = self.arbiter.step(self.builder.observation(self.now()))
-        self.decision = d
         now = time.monotonic()
+        for rx, msg in cmds:
+            self._last_cmd[self._cmd[msg.arbitration_id]] = rx
+        obs = self.builder.observation(self.now())
+        # the controller in charge (and one warming up to take over) must be sending its
+        # command frames: a silent one is stale, and forces the forward switch
+        prev = self.decision
+        need = {self.arbiter.active} | (
+            {prev.shadow} if prev is not None and prev.shadow else set()
+        )
+        fresh = all(now - self._last_cmd.get(c, -1e9) <= self.max_cmd_age_s for c in need)
+        mons = dict(obs.monitors)
+        mons["active_commands"] = Assessment(
+            Verdict.OK if fresh else Verdict.CRITICAL,
+            0.0,
+            "command frames fresh" if fresh else f"no fresh command frames from {sorted(need)}",
+        )
+        d = self.arbiter.step(dataclasses.replace(obs, monitors=mons))
+        self.decision = d
         for rx, msg in cmds:
             owner = self._cmd[msg.arbitration_id]
             if owner != d.forward:
