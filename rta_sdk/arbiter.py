@@ -12,6 +12,7 @@ with a reason code, and is counted in :attr:`Arbiter.fault_counts`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping
@@ -625,6 +626,4 @@ def _level(v: Assessment | Verdict | None) -> Verdict:
 
 
 def _replace(d: Decision, **changes: Any) -> Decision:
-    import dataclasses
-
     return dataclasses.replace(d, **changes)
