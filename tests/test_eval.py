@@ -1,0 +1,39 @@
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integrations"))
+
+
+def test_quick_grid_is_reproducible_and_reports(shared_data, tmp_path) -> None:
+    from rta_eval.campaign import grid, local_executor, report, run_campaign
+
+    d = shared_data / "dynamic-simplex"
+    tasks = grid(2, configs=("LBC", "DS"), faults=("none", "permanent"), tracks=(1, 4))
+    ex = local_executor(str(d), str(d / "historical_segments.csv"), 2)
+    a = run_campaign(tasks, tmp_path / "a", ex).read_text()
+    b = run_campaign(tasks, tmp_path / "b", ex).read_text()
+    assert a == b and len(a.splitlines()) == 1 + len(tasks)
+    pytest.importorskip("matplotlib")
+    pngs = report(tmp_path / "a")
+    assert {p.name for p in pngs} == {"boxplots_none.png", "boxplots_permanent.png"}
+
+
+def test_permanent_fault_puts_safety_in_charge(shared_data) -> None:
+    from rta_eval.sim import Outcomes, load_track, run
+
+    d = shared_data / "dynamic-simplex"
+    o = Outcomes(d / "historical_segments.csv")
+    w = np.loadtxt(d / "weather.csv", delimiter=",")
+    tr = load_track(d, 1)
+    assert [round(x, 1) for x in tr.lengths_m] == [67.7, 84.5, 99.1, 62.6, 27.9]
+    r = run(o, tr, "DS", "permanent", 3, w, timeline=True)
+    assert r.forward_switches >= 1 and any("critical-alarm" in line for line in r.timeline)
+    lbc = run(o, tr, "LBC", "none", 3, w)
+    ap = run(o, tr, "AP", "none", 3, w)
+    assert lbc.travel_time_s < ap.travel_time_s  # the performant controller is faster
+    assert 0.0 <= r.infraction_score <= 1.0
