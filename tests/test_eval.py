@@ -37,3 +37,44 @@ def test_permanent_fault_puts_safety_in_charge(shared_data) -> None:
     ap = run(o, tr, "AP", "none", 3, w)
     assert lbc.travel_time_s < ap.travel_time_s  # the performant controller is faster
     assert 0.0 <= r.infraction_score <= 1.0
+
+
+def test_outcomes_exclude_the_training_rows(shared_data) -> None:
+    from rta_eval.sim import Outcomes
+
+    from rta_sdk.surrogate.data import outcome_rows, read_segments
+
+    csv = shared_data / "dynamic-simplex" / "historical_segments.csv"
+    held = Outcomes(csv)
+    whole = Outcomes(csv, held_out_only=False)
+    t = read_segments(csv)
+    assert len(held.X) == int(outcome_rows(t.X).sum()) < len(whole.X) == len(t.X)
+    train = {tuple(r) for r in t.X[~outcome_rows(t.X), :8]}
+    assert not any(tuple(r) in train for r in held.X[:, :8])
+
+
+def test_eval_cli_quick_and_demo(shared_data, tmp_path, capsys) -> None:
+    from rta_sdk.cli import main
+
+    d = shared_data / "dynamic-simplex"
+    assert (
+        main(
+            [
+                "eval",
+                "run",
+                "--quick",
+                "--out",
+                str(tmp_path / "q"),
+                "--data-dir",
+                str(d),
+                "--workers",
+                "2",
+            ]
+        )
+        == 0
+    )
+    rows = (tmp_path / "q" / "runs.csv").read_text().splitlines()
+    assert len(rows) == 1 + 5 * 4 * 3
+    assert main(["eval", "demo", "--data-dir", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "critical-alarm" in out and "travel_time_s" in out

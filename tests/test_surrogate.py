@@ -191,3 +191,15 @@ def test_metrics_worked_numbers() -> None:
     assert roc_auc(y, np.array([0.1, 0.4, 0.35, 0.8])) == pytest.approx(0.75)
     assert roc_auc(y, np.array([0.5, 0.5, 0.5, 0.5])) == pytest.approx(0.5)
     assert ece(np.array([0, 1]), np.array([0.5, 0.5])) == pytest.approx(0.0)
+
+
+def test_outcome_rows_split_whole_groups_deterministically() -> None:
+    from rta_sdk.surrogate.data import outcome_rows
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 5, (300, 11)).astype(float)
+    X = np.vstack([base, base[::-1]])  # every condition group appears twice, far apart
+    m = outcome_rows(X)
+    assert np.array_equal(m[:300], m[300:][::-1])  # a group never straddles the split
+    assert np.array_equal(m, outcome_rows(X.copy()))
+    assert 0.1 < m.mean() < 0.4

@@ -1,6 +1,6 @@
-"""rta_eval: a trace-driven simulator on the authors' CARLA runs (reduced first version).
+"""rta_eval: a trace-driven simulator on the authors' CARLA runs and the paper's experiments.
 
-See docs/results.md for what it does and what it does not do yet.
+See docs/results.md.
 """
 
 __all__ = ["sim"]

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .sim import CONFIGS, Outcomes, load_track, run, to_row
+from .sim import ABLATION, CONFIGS, PAPER_CONFIGS, Outcomes, load_track, run, to_row
 
 FAULTS = ("none", "permanent", "intermittent")
 
@@ -24,14 +24,17 @@ class Task:
     track: int
     fault: str
     seed: int
+    a1: float = 1.0
+    a3: float = 0.5
+    iterations: int = 500
 
 
 _STATE: dict[str, Any] = {}
 
 
-def _init(data_dir: str, outcomes: str) -> None:
+def _init(data_dir: str, outcomes: str, held_out_only: bool = True) -> None:
     d = Path(data_dir)
-    _STATE["outcomes"] = Outcomes(Path(outcomes))
+    _STATE["outcomes"] = Outcomes(Path(outcomes), held_out_only=held_out_only)
     _STATE["weathers"] = np.loadtxt(d / "weather.csv", delimiter=",", ndmin=2)
     _STATE["tracks"] = {n: load_track(d, n) for n in (1, 2, 3, 4)}
 
@@ -44,6 +47,9 @@ def _one(task: Task) -> dict[str, Any]:
         task.fault,
         task.seed,
         _STATE["weathers"],
+        a1=task.a1,
+        a3=task.a3,
+        iterations=task.iterations,
     )
     return to_row(r)
 
@@ -51,11 +57,15 @@ def _one(task: Task) -> dict[str, Any]:
 Executor = Callable[[Sequence[Task], Callable[[], None]], Iterable[dict[str, Any]]]
 
 
-def local_executor(data_dir: str, outcomes: str, workers: int) -> Executor:
+def local_executor(
+    data_dir: str, outcomes: str, workers: int, held_out_only: bool = True
+) -> Executor:
     """Local processes; any callable of the same shape can send tasks elsewhere."""
 
     def execute(tasks: Sequence[Task], tick: Callable[[], None]) -> Iterable[dict[str, Any]]:
-        with ProcessPoolExecutor(workers, initializer=_init, initargs=(data_dir, outcomes)) as ex:
+        with ProcessPoolExecutor(
+            workers, initializer=_init, initargs=(data_dir, outcomes, held_out_only)
+        ) as ex:
             for row in ex.map(_one, tasks, chunksize=8):
                 tick()
                 yield row
@@ -65,7 +75,7 @@ def local_executor(data_dir: str, outcomes: str, workers: int) -> Executor:
 
 def grid(
     runs: int,
-    configs: Sequence[str] = tuple(CONFIGS),
+    configs: Sequence[str] = PAPER_CONFIGS,
     faults: Sequence[str] = FAULTS,
     tracks: Sequence[int] = (1, 2, 3, 4),
     seed: int = 0,
@@ -75,6 +85,33 @@ def grid(
         for f in faults
         for t in tracks
         for c in configs
+        for i in range(runs)
+    ]
+
+
+def ablation_grid(runs: int, seed: int = 0) -> list[Task]:
+    return grid(runs, configs=ABLATION, faults=("none",), seed=seed)
+
+
+def sensitivity_grid(
+    runs: int, seed: int = 0, values: Sequence[float] = (0.0, 0.25, 0.5, 0.75, 1.0)
+) -> list[Task]:
+    return [
+        Task("DS", t, "none", seed * 100_000 + t * 1000 + i, a1=a1, a3=a3)
+        for a1 in values
+        for a3 in values
+        for t in (1, 2, 3, 4)
+        for i in range(runs)
+    ]
+
+
+def cost_grid(
+    runs: int, seed: int = 0, iterations: Sequence[int] = (100, 500, 1000, 2000)
+) -> list[Task]:
+    return [
+        Task("DS", t, "none", seed * 100_000 + t * 1000 + i, iterations=n)
+        for n in iterations
+        for t in (1, 2, 3, 4)
         for i in range(runs)
     ]
 
@@ -90,13 +127,31 @@ def run_campaign(tasks: Sequence[Task], out: Path, execute: Executor) -> Path:
     rows = list(execute(tasks, tick))
     if bar is not None:
         bar.close()
-    rows.sort(key=lambda r: (r["fault"], r["track"], r["config"], r["seed"]))
+    rows.sort(
+        key=lambda r: (
+            r["fault"],
+            r["track"],
+            r["config"],
+            r["a1"],
+            r["a3"],
+            r["iterations"],
+            r["seed"],
+        )
+    )
     out.mkdir(parents=True, exist_ok=True)
     path = out / "runs.csv"
+    # outcomes are a function of the seed alone; planner times depend on the machine, so
+    # they go to their own file and runs.csv is the same for the same seed
+    timing = ("planner_ms_mean",)
     with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w = csv.DictWriter(fh, fieldnames=[k for k in rows[0] if k not in timing])
         w.writeheader()
-        w.writerows(rows)
+        w.writerows({k: v for k, v in r.items() if k not in timing} for r in rows)
+    ident = ("config", "track", "fault", "seed", "a1", "a3", "iterations")
+    with open(out / "timings.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=[*ident, *timing, "planner_decisions"])
+        w.writeheader()
+        w.writerows({k: r[k] for k in (*ident, *timing, "planner_decisions")} for r in rows)
     (out / "summary.json").write_text(json.dumps(summarise(rows), indent=2) + "\n")
     return path
 
@@ -111,9 +166,19 @@ def _boot_ci(x: np.ndarray, rng: np.random.Generator, n: int = 1000) -> tuple[fl
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     rng = np.random.default_rng(0)
     out = []
-    keys = sorted({(r["fault"], r["track"], r["config"]) for r in rows})
-    for f, t, c in keys:
-        g = [r for r in rows if (r["fault"], r["track"], r["config"]) == (f, t, c)]
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (
+            r["fault"],
+            int(r["track"]),
+            r["config"],
+            float(r.get("a1", 1.0)),
+            float(r.get("a3", 0.5)),
+            int(r.get("iterations", 500)),
+        )
+
+    for k in sorted({key(r) for r in rows}):
+        g = [r for r in rows if key(r) == k]
         done = np.asarray(
             [
                 float(r["travel_time_s"])
@@ -123,18 +188,26 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         )
         inf = np.asarray([float(r["infraction_score"]) for r in g])
         lo, hi = _boot_ci(done, rng)
+        f, t, c, a1, a3, n_it = k
         out.append(
             {
                 "fault": f,
-                "track": int(t),
+                "track": t,
                 "config": c,
+                "a1": a1,
+                "a3": a3,
+                "iterations": n_it,
                 "runs": len(g),
                 "median_travel_time_s": float(np.median(done)) if len(done) else None,
                 "travel_time_ci95": [lo, hi],
                 "failures": len(g) - len(done),
                 "median_infraction": float(np.median(inf)),
+                "mean_infraction": float(np.mean(inf)),
                 "mean_forward_switches": float(np.mean([float(r["forward_switches"]) for r in g])),
                 "mean_reverse_switches": float(np.mean([float(r["reverse_switches"]) for r in g])),
+                "mean_planner_ms": float(
+                    np.mean([float(r.get("planner_ms_mean", 0.0)) for r in g])
+                ),
             }
         )
     return out
@@ -142,6 +215,16 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def report(folder: Path) -> list[Path]:
     rows = list(csv.DictReader(open(folder / "runs.csv", encoding="utf-8")))
+    tpath = folder / "timings.csv"
+    if tpath.is_file():
+        ident = ("config", "track", "fault", "seed", "a1", "a3", "iterations")
+        times = {
+            tuple(t[k] for k in ident): t for t in csv.DictReader(open(tpath, encoding="utf-8"))
+        }
+        for r in rows:
+            t = times.get(tuple(r[k] for k in ident))
+            if t is not None:
+                r["planner_ms_mean"] = t["planner_ms_mean"]
     summ = summarise(rows)
     (folder / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     import matplotlib
@@ -150,6 +233,10 @@ def report(folder: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     written = []
+    pairs = sorted({(float(r["a1"]), float(r["a3"])) for r in rows})
+    if len(pairs) > 1:
+        written.append(_sensitivity_plot(rows, pairs, folder, plt))
+        return written
     for fault in sorted({r["fault"] for r in rows}):
         fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharey="row")
         for j, t in enumerate((1, 2, 3, 4)):
@@ -187,3 +274,35 @@ def report(folder: Path) -> list[Path]:
         plt.close(fig)
         written.append(p)
     return written
+
+
+def _sensitivity_plot(
+    rows: list[dict[str, Any]], pairs: list[tuple[float, float]], folder: Path, plt: Any
+) -> Path:
+    a1s = sorted({p[0] for p in pairs})
+    a3s = sorted({p[1] for p in pairs})
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    fields = (
+        ("travel_time_s", "mean travel time [s]"),
+        ("infraction_score", "mean infraction score"),
+        ("reverse_switches", "mean reverse switches"),
+    )
+    for k, (field, title) in enumerate(fields):
+        m = np.full((len(a1s), len(a3s)), np.nan)
+        for i, x1 in enumerate(a1s):
+            for j, x3 in enumerate(a3s):
+                v = [float(r[field]) for r in rows if float(r["a1"]) == x1 and float(r["a3"]) == x3]
+                m[i, j] = float(np.mean(v)) if v else np.nan
+        im = ax[k].imshow(m, origin="lower", aspect="auto")
+        ax[k].set_xticks(range(len(a3s)), [f"{x:g}" for x in a3s])
+        ax[k].set_yticks(range(len(a1s)), [f"{x:g}" for x in a1s])
+        ax[k].set_xlabel("a3 (switching cost)")
+        ax[k].set_ylabel("a1 (performance)")
+        ax[k].set_title(title)
+        fig.colorbar(im, ax=ax[k])
+    fig.suptitle("DS sensitivity, a2 = 1, no fault, tracks 1-4")
+    fig.tight_layout()
+    p = folder / "sensitivity.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    return p

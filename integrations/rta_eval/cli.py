@@ -21,7 +21,20 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--quick", action="store_true", help="3 runs, one fault mode (for CI)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    r.add_argument(
+        "--experiment",
+        default="main",
+        choices=("main", "ablation", "sensitivity", "cost", "all"),
+        help="main: 5 configs x 4 tracks x 3 faults; ablation: D/ND x myopic/"
+        "non-myopic; sensitivity: a1, a3 in 0..1 (a2 = 1); cost: planner iterations",
+    )
     r.set_defaults(func=_run)
+    dm = s.add_parser("demo", help="one DS drive with a camera fault in the simulator")
+    dm.add_argument("--data-dir", default=str(DEFAULT_DATA))
+    dm.add_argument("--track", type=int, default=1, choices=(1, 2, 3, 4))
+    dm.add_argument("--fault", default="permanent", choices=("none", "permanent", "intermittent"))
+    dm.add_argument("--seed", type=int, default=3)
+    dm.set_defaults(func=_demo)
     q = s.add_parser("report", help="summary and plots from a results folder")
     q.add_argument("folder")
     q.set_defaults(func=_report)
@@ -30,22 +43,67 @@ def add_parser(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     import sys
 
-    from .campaign import grid, local_executor, run_campaign
+    from .campaign import (
+        ablation_grid,
+        cost_grid,
+        grid,
+        local_executor,
+        run_campaign,
+        sensitivity_grid,
+    )
 
     data = Path(args.data_dir)
     outcomes = Path(args.outcomes) if args.outcomes else data / "historical_segments.csv"
     if not (data / "tracks").is_dir() or not outcomes.is_file():
         print(f"rta eval: needs {data}/tracks and {outcomes}", file=sys.stderr)
         return 2
-    tasks = grid(
-        3 if args.quick else args.runs,
-        faults=("none",) if args.quick else ("none", "permanent", "intermittent"),
-        seed=args.seed,
+    # the default outcome file is the surrogate's training file: only its held-out rows are
+    # drawn; a file given with --outcomes is used whole
+    ex = local_executor(str(data), str(outcomes), args.workers, held_out_only=args.outcomes is None)
+    runs = 3 if args.quick else args.runs
+    which = (
+        ("main", "ablation", "sensitivity", "cost")
+        if args.experiment == "all"
+        else (args.experiment,)
     )
-    path = run_campaign(
-        tasks, Path(args.out), local_executor(str(data), str(outcomes), args.workers)
-    )
-    print(f"wrote {path} ({len(tasks)} runs) and {path.parent / 'summary.json'}")
+    for name in which:
+        if name == "main":
+            faults = ("none",) if args.quick else ("none", "permanent", "intermittent")
+            tasks = grid(runs, faults=faults, seed=args.seed)
+        elif name == "ablation":
+            tasks = ablation_grid(runs, seed=args.seed)
+        elif name == "sensitivity":
+            tasks = sensitivity_grid(max(1, runs // 3), seed=args.seed)
+        else:
+            tasks = cost_grid(max(1, runs // 3), seed=args.seed)
+        out = Path(args.out) if len(which) == 1 else Path(args.out) / name
+        path = run_campaign(tasks, out, ex)
+        print(f"wrote {path} ({len(tasks)} runs) and {path.parent / 'summary.json'}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import sys
+
+    import numpy as np
+
+    from .sim import Outcomes, load_track, run, to_row
+
+    data = Path(args.data_dir)
+    if not (data / "historical_segments.csv").is_file():
+        print(
+            f"rta eval demo: needs the authors' data in {data} (see docs/results.md)",
+            file=sys.stderr,
+        )
+        return 2
+    o = Outcomes(data / "historical_segments.csv")
+    w = np.loadtxt(data / "weather.csv", delimiter=",", ndmin=2)
+    r = run(o, load_track(data, args.track), "DS", args.fault, args.seed, w, timeline=True)
+    print(f"DS on track {args.track}, fault {args.fault}, seed {args.seed}:")
+    for line in r.timeline:
+        print("  " + line)
+    for k, v in to_row(r).items():
+        print(f"  {k}: {v}")
     return 0
 
 

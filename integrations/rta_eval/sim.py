@@ -1,6 +1,6 @@
 """Trace-driven simulator: segment outcomes drawn from the authors' real CARLA runs.
 
-Reduced first version (docs/results.md). A run drives one track: its five segments (scene
+(docs/results.md). A run drives one track: its five segments (scene
 labels from ``tracks/trackN.labels.csv``, lengths from the route's waypoints), a start weather
 drawn from ``weather.csv``, weather moving every 20 s by -5/0/+5 per feature. On each segment
 the speed and collision propensity of the controller driving are drawn from the historical
@@ -9,8 +9,8 @@ k nearest weathers): speed = the neighbour's normalised speed x the controller's
 collisions as a per-metre hazard h = -ln(1 - p) / L from the neighbours' collision rate p
 over the segment length L, so outcomes compose when the controller or the conditions change
 mid-segment. A collision ends the run (failure to complete). The arbiter in the loop is the
-real one (surrogate, planner, switching routine); the occlusion fault is reported by the real
-occlusion monitor's verdict on whether the injected fault covers the image.
+real one (surrogate, planner, switching routine); the occlusion fault reaches the arbiter as
+the occlusion monitor's CRITICAL verdict (the detector itself is not run on frames here).
 """
 
 from __future__ import annotations
@@ -25,8 +25,7 @@ import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Observation, Verdict, load_config
 from rta_sdk.config import RouteSegment
-from rta_sdk.surrogate.data import SPEED_MAX_MPS, read_segments
-from rta_sdk.testing import FakeClock
+from rta_sdk.surrogate.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
 CONFIGS = {
@@ -35,7 +34,13 @@ CONFIGS = {
     "SA": "simplex",
     "GS": "greedy-simplex",
     "DS": "dynamic-simplex",
+    "D-Myopic": "d-myopic",
+    "ND-Myopic": "nd-myopic",
+    "D-Nonmyopic": "d-nonmyopic",
+    "ND-Nonmyopic": "nd-nonmyopic",
 }
+PAPER_CONFIGS = ("LBC", "AP", "SA", "GS", "DS")
+ABLATION = ("D-Myopic", "ND-Myopic", "D-Nonmyopic", "ND-Nonmyopic")
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,8 +67,11 @@ def load_track(data_dir: Path, n: int) -> Track:
 class Outcomes:
     """Nearest-neighbour segment outcomes from a 17-column segment table."""
 
-    def __init__(self, csv: Path, k: int = 8) -> None:
+    def __init__(self, csv: Path, k: int = 8, held_out_only: bool = True) -> None:
         t = read_segments(csv)
+        if held_out_only:
+            # the rows the shipped surrogate was not trained on (outcome_rows)
+            t = t.subset(outcome_rows(t.X))
         self.X, self.speed, self.col, self.k = t.X, t.speed, t.collision, k
         groups: dict[tuple[int, ...], list[int]] = {}
         for i, row in enumerate(self.X):
@@ -105,6 +113,10 @@ class RunResult:
     forward_switches: int = 0
     reverse_switches: int = 0
     planner_ms_mean: float = 0.0
+    planner_decisions: int = 0
+    a1: float = 1.0
+    a3: float = 0.5
+    iterations: int = 500
     timeline: list[str] = field(default_factory=list)
 
 
@@ -117,6 +129,9 @@ def run(
     weathers: np.ndarray,
     max_time_s: float = 900.0,
     timeline: bool = False,
+    a1: float = 1.0,
+    a3: float = 0.5,
+    iterations: int = 500,
 ) -> RunResult:
     rng = np.random.default_rng(seed)
     route = [
@@ -133,8 +148,19 @@ def run(
     ]
     import dataclasses
 
-    cfg = dataclasses.replace(load_config({"strategy": CONFIGS[config]}), route=route)
-    arb = Arbiter(cfg, clock=FakeClock())
+    # planning bounded by iterations only (budget and slice unbounded): decisions do not
+    # depend on the machine's speed, and the planner times are real
+    cfg = dataclasses.replace(
+        load_config(
+            {
+                "strategy": CONFIGS[config],
+                "reward": {"a1": a1, "a2": 1.0, "a3": a3},
+                "planning": {"max_iterations": iterations, "budget_ms": 1e9, "slice_ms": 1e9},
+            }
+        ),
+        route=route,
+    )
+    arb = Arbiter(cfg)
     ids = [c.id for c in cfg.controllers]
     res = RunResult(config, track.number, fault, seed)
     w = weathers[int(rng.integers(len(weathers)))].astype(float).copy()
@@ -144,7 +170,8 @@ def run(
     drawn: dict[tuple[int, int, int], tuple[float, float]] = {}
     occl_until = -1.0
     total = sum(track.lengths_m)
-    planner_ms = []
+    planner_ms: list[float] = []
+    last_advice = None
     while seg < len(route) and t < max_time_s:
         if t >= next_weather:
             w[:3] = np.clip(w[:3] + rng.integers(-1, 2, 3) * 5.0, 0, 100)
@@ -188,12 +215,9 @@ def run(
                 segment_remaining_m=route[seg].length_m - pos,
             )
         )
-        if (
-            d.planner is not None
-            and d.planner.done
-            and d.reason.value in ("reverse-requested", "planner-keep", "domain-rule")
-        ):
+        if d.planner is not None and d.planner.done and d.planner is not last_advice:
             planner_ms.append(d.planner.elapsed_ms)
+            last_advice = d.planner
         if timeline and (d.switched or d.events):
             res.timeline.append(
                 f"t={t:6.1f}s seg={seg} {','.join(e.value for e in d.events) or '-':<20}"
@@ -224,6 +248,8 @@ def run(
     res.forward_switches = arb.forward_switches
     res.reverse_switches = arb.reverse_switches
     res.planner_ms_mean = float(np.mean(planner_ms)) if planner_ms else 0.0
+    res.planner_decisions = len(planner_ms)
+    res.a1, res.a3, res.iterations = a1, a3, iterations
     return res
 
 
@@ -243,5 +269,9 @@ def to_row(r: RunResult) -> dict[str, Any]:
             "forward_switches",
             "reverse_switches",
             "planner_ms_mean",
+            "planner_decisions",
+            "a1",
+            "a3",
+            "iterations",
         )
     }

@@ -37,11 +37,37 @@ class SegmentTable:
     path: str
     sha256: str
 
+    def subset(self, mask: np.ndarray) -> SegmentTable:
+        return SegmentTable(self.X[mask], self.speed[mask], self.collision[mask], self.path,
+                            self.sha256)
+
     @property
     def groups(self) -> np.ndarray:
         """Condition ids: rows with the same scene labels and weather share a group."""
         _, inv = np.unique(self.X[:, :8], axis=0, return_inverse=True)
         return np.asarray(inv).ravel()
+
+
+HOLDOUT_SHARE = 0.25
+
+
+def outcome_rows(X: np.ndarray, share: float = HOLDOUT_SHARE) -> np.ndarray:
+    """Rows held out of surrogate training for the simulator's outcomes (a boolean mask).
+
+    A whole condition group (scene labels + weather, columns 0-7) goes to one side, chosen by
+    the sha256 of the group's values: deterministic, independent of row order, and the same
+    for training (which uses the other rows) and for the simulator.
+    """
+    out = np.zeros(len(X), dtype=bool)
+    cache: dict[bytes, bool] = {}
+    for i, row in enumerate(X[:, :8]):
+        key = np.asarray(row, dtype=np.float64).tobytes()
+        v = cache.get(key)
+        if v is None:
+            h = int.from_bytes(hashlib.sha256(key).digest()[:8], "big") / 2.0**64
+            v = cache[key] = h < share
+        out[i] = v
+    return out
 
 
 def sha256_file(path: str | Path) -> str:

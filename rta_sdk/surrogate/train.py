@@ -24,7 +24,15 @@ import numpy as np
 
 from ..errors import require
 from ..schema import av_schema
-from .data import CONTROLLER_NAMES, SPEED_MAX_MPS, SegmentTable, read_segments, sha256_file
+from .data import (
+    CONTROLLER_NAMES,
+    HOLDOUT_SHARE,
+    SPEED_MAX_MPS,
+    SegmentTable,
+    outcome_rows,
+    read_segments,
+    sha256_file,
+)
 from .metrics import collision_metrics, speed_metrics
 
 OPSET = 17
@@ -313,10 +321,13 @@ def train_surrogate(
     folds: int = 5,
     command: str = "",
     progress: Callable[[str], None] | None = None,
+    holdout: bool = True,
 ) -> TrainResult:
     warnings.filterwarnings("ignore", category=UserWarning)
     warnings.filterwarnings("ignore", message=".*ConvergenceWarning.*")
-    table = read_segments(data)
+    full = read_segments(data)
+    held = outcome_rows(full.X) if holdout else np.zeros(len(full.X), dtype=bool)
+    table = full.subset(~held)
     schema = av_schema()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -383,6 +394,13 @@ def train_surrogate(
             "file": Path(table.path).name,
             "sha256": table.sha256,
             "rows": len(table.X),
+            "rows_in_file": len(full.X),
+            "held_out_for_simulation": {
+                "rows": int(held.sum()),
+                "share_of_groups": HOLDOUT_SHARE if holdout else 0.0,
+                "rule": "rta_sdk.surrogate.data.outcome_rows: whole condition groups (columns "
+                "0-7) by sha256 of their values",
+            },
         },
         "command": command,
         "seed": seed,
