@@ -222,9 +222,9 @@ def report(folder: Path) -> list[Path]:
             tuple(t[k] for k in ident): t for t in csv.DictReader(open(tpath, encoding="utf-8"))
         }
         for r in rows:
-            t = times.get(tuple(r[k] for k in ident))
-            if t is not None:
-                r["planner_ms_mean"] = t["planner_ms_mean"]
+            tm = times.get(tuple(r[k] for k in ident))
+            if tm is not None:
+                r["planner_ms_mean"] = tm["planner_ms_mean"]
     summ = summarise(rows)
     (folder / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     import matplotlib
