@@ -22,21 +22,10 @@ from _stats import machine, summary_us, table, timeit_ns
 
 from rta_sdk import Arbiter, Observation, load_config
 from rta_sdk.records import RecordWriter
+from rta_sdk.testing import nominal_av_features
 from rta_sdk.types import Assessment, Verdict
 
-BASE = dict(
-    road_type=0.0,
-    road_curvature=0.0,
-    traffic_signs=0.0,
-    traffic_density=2.0,
-    cloudiness=10.0,
-    precipitation=10.0,
-    precipitation_deposits=10.0,
-    sun_altitude=45.0,
-    camera_center_failed=0.0,
-    camera_left_failed=0.0,
-    camera_right_failed=0.0,
-)
+BASE = nominal_av_features()
 MONS = {f"m{i}": Assessment(Verdict.OK, 1.0, "ok") for i in range(4)}
 
 

@@ -19,20 +19,9 @@ from rta_sdk import av_schema
 from rta_sdk.planning.ds_model import FeatureNames, ScoreFn, Segment
 from rta_sdk.surrogate.onnx import OnnxSurrogate
 from rta_sdk.surrogate.table import TableSurrogate
+from rta_sdk.testing import nominal_av_features
 
-F = dict(
-    road_type=0.0,
-    road_curvature=0.0,
-    traffic_signs=0.0,
-    traffic_density=2.0,
-    cloudiness=10.0,
-    precipitation=10.0,
-    precipitation_deposits=10.0,
-    sun_altitude=45.0,
-    camera_center_failed=0.0,
-    camera_left_failed=0.0,
-    camera_right_failed=0.0,
-)
+F = nominal_av_features()
 
 
 def main() -> None:

@@ -15,7 +15,7 @@ import math
 import sys
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
@@ -158,6 +158,18 @@ class RouteSegment:
     features: dict[str, float]
 
 
+def route_from_labels(
+    labels: Sequence[Sequence[float]],
+    lengths_m: Sequence[float],
+    names: Sequence[str] = ("road_type", "road_curvature", "traffic_signs", "traffic_density"),
+) -> list[RouteSegment]:
+    """A route from per-segment scene labels (the AV schema's four by default) and lengths."""
+    return [
+        RouteSegment(float(length), {n: float(v) for n, v in zip(names, lab)})
+        for lab, length in zip(labels, lengths_m)
+    ]
+
+
 def _default_controllers() -> list[ControllerConfig]:
     return [
         ControllerConfig("performant", "performant", 8.0),
@@ -284,6 +296,17 @@ def _placeholder(cls: type[T]) -> T:
         return cls()
     except TypeError:
         return typing.cast(T, None)
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a mapping; unreadable or invalid files raise ConfigError naming it."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
 
 
 def parse_dataclass(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:

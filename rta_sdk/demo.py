@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arbiter import Arbiter
-from .config import RouteSegment, RtaConfig, load_config
+from .config import RtaConfig, load_config, route_from_labels
 from .testing import FakeClock
 from .types import Assessment, Decision, Observation, Verdict
 
@@ -32,18 +32,7 @@ class DemoResult:
 
 
 def demo_config(strategy: str = "dynamic-simplex", surrogate: str = "onnx") -> RtaConfig:
-    route = [
-        RouteSegment(
-            length,
-            {
-                "road_type": float(lab[0]),
-                "road_curvature": float(lab[1]),
-                "traffic_signs": float(lab[2]),
-                "traffic_density": float(lab[3]),
-            },
-        )
-        for lab, length in zip(TRACK1_LABELS, TRACK1_LENGTHS_M)
-    ]
+    route = route_from_labels(TRACK1_LABELS, TRACK1_LENGTHS_M)
     base = load_config({"strategy": strategy, "surrogate": {"kind": surrogate}})
     import dataclasses
 

@@ -31,3 +31,22 @@ class FakeClock:
         if ns < 0:
             raise ValueError("FakeClock cannot go backwards")
         self._t += ns
+
+
+def nominal_av_features(**changes: float) -> dict[str, float]:
+    """A complete, valid assignment of the AV schema: clear weather, no failures."""
+    f = {
+        "road_type": 0.0,
+        "road_curvature": 0.0,
+        "traffic_signs": 0.0,
+        "traffic_density": 2.0,
+        "cloudiness": 10.0,
+        "precipitation": 10.0,
+        "precipitation_deposits": 10.0,
+        "sun_altitude": 45.0,
+        "camera_center_failed": 0.0,
+        "camera_left_failed": 0.0,
+        "camera_right_failed": 0.0,
+    }
+    f.update(changes)
+    return f

@@ -9,20 +9,10 @@ from pathlib import Path
 
 import zenoh
 
+from rta_sdk.testing import nominal_av_features
+
 ROOT = Path(__file__).resolve().parents[1]
-NOMINAL = dict(
-    road_type=0.0,
-    road_curvature=0.0,
-    traffic_signs=0.0,
-    traffic_density=2.0,
-    cloudiness=10.0,
-    precipitation=10.0,
-    precipitation_deposits=10.0,
-    sun_altitude=45.0,
-    camera_center_failed=0.0,
-    camera_left_failed=0.0,
-    camera_right_failed=0.0,
-)
+NOMINAL = nominal_av_features()
 
 
 def free_port() -> int:

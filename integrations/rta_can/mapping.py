@@ -39,18 +39,12 @@ road_type = 0.0
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from rta_sdk import ConfigError, RtaConfig, load_config
-from rta_sdk.config import InputConfig, parse_dataclass
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from rta_sdk.config import InputConfig, parse_dataclass, read_toml
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,12 +97,7 @@ class SignalMap:
 
 def load_map(path: str | Path) -> SignalMap:
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+    data = read_toml(p)
     data["base_dir"] = str(p.parent)
     m = parse_dataclass(SignalMap, data)
     problems = []

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Observation, Verdict, load_config
-from rta_sdk.config import RouteSegment
+from rta_sdk.config import route_from_labels
 from rta_sdk.surrogate.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
@@ -134,18 +134,7 @@ def run(
     iterations: int = 500,
 ) -> RunResult:
     rng = np.random.default_rng(seed)
-    route = [
-        RouteSegment(
-            length,
-            {
-                "road_type": float(lab[0]),
-                "road_curvature": float(lab[1]),
-                "traffic_signs": float(lab[2]),
-                "traffic_density": float(lab[3]),
-            },
-        )
-        for lab, length in zip(track.labels, track.lengths_m)
-    ]
+    route = route_from_labels(track.labels, track.lengths_m)
     import dataclasses
 
     # planning bounded by iterations only (budget and slice unbounded): decisions do not

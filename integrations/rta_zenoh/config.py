@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Literal
 
 from rta_sdk import ConfigError
-from rta_sdk.config import parse_dataclass
+from rta_sdk.config import parse_dataclass, read_toml
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -106,12 +106,7 @@ def load_bridge_config(path: str | Path | None) -> BridgeConfig:
         base = "."
     else:
         p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+        data = read_toml(p)
         base = str(p.parent)
     data["base_dir"] = base
     cfg = parse_dataclass(BridgeConfig, data)

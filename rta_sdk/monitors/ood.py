@@ -92,9 +92,7 @@ class OodDetector:
         cfg: OodConfig | None = None,
         component: str | None = None,
     ) -> None:
-        import onnxruntime as ort
-
-        from ..surrogate.onnx import load_manifest, verify_file
+        from ..surrogate.onnx import load_manifest, single_thread_session, verify_file
 
         self.cfg = cfg or OodConfig()
         self.component = component
@@ -106,14 +104,7 @@ class OodDetector:
         cal = d / str(spec.get("calibration", {}).get("file", ""))
         verify_file(vae, str(spec.get("sha256", "")))
         verify_file(cal, str(spec.get("calibration", {}).get("sha256", "")))
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
-        try:
-            self._sess = ort.InferenceSession(str(vae), so, providers=["CPUExecutionProvider"])
-        except Exception as exc:
-            raise ModelLoadError(f"{vae}: onnxruntime cannot load it ({exc})") from exc
+        self._sess = single_thread_session(vae)
         calib = json.loads(cal.read_text(encoding="utf-8"))
         self.calibration = np.sort(np.asarray(calib["scores"], dtype=np.float64))
         self.shape = (int(spec["input_hw"][0]), int(spec["input_hw"][1]))

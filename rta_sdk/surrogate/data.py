@@ -38,8 +38,9 @@ class SegmentTable:
     sha256: str
 
     def subset(self, mask: np.ndarray) -> SegmentTable:
-        return SegmentTable(self.X[mask], self.speed[mask], self.collision[mask], self.path,
-                            self.sha256)
+        return SegmentTable(
+            self.X[mask], self.speed[mask], self.collision[mask], self.path, self.sha256
+        )
 
     @property
     def groups(self) -> np.ndarray:

@@ -29,6 +29,20 @@ from ..types import Scores
 from .data import sha256_file
 
 
+def single_thread_session(path: Path) -> Any:
+    """An onnxruntime session with one intra-op and one inter-op thread, CPU provider."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        raise ModelLoadError(f"{path}: onnxruntime cannot load it ({exc})") from exc
+
+
 def default_models_dir() -> Path:
     """RTA_MODELS_DIR, else the source tree's ``models/``, else the installed share dir."""
     env = os.environ.get("RTA_MODELS_DIR")
@@ -77,8 +91,6 @@ class OnnxSurrogate:
         controllers: Sequence[str] | None = None,
         performance_scale: str = "common",
     ) -> None:
-        import onnxruntime as ort
-
         self.schema = schema or av_schema()
         spec = manifest.get("surrogate")
         if not isinstance(spec, Mapping):
@@ -109,14 +121,7 @@ class OnnxSurrogate:
         else:
             raise ValueError("performance_scale must be 'common' or 'per-controller'")
         self.speed_max_mps = tuple(vmax)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        so.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        except Exception as exc:
-            raise ModelLoadError(f"{path}: onnxruntime cannot load it ({exc})") from exc
+        self._session = single_thread_session(path)
         in_name = str(spec["input"].get("name", "features"))
         inputs = [i.name for i in self._session.get_inputs()]
         if inputs != [in_name]:
