@@ -33,23 +33,33 @@ def add_parser(sub: Any) -> None:
     e.set_defaults(func=_cmd_evaluate)
 
 
+def _command(verb: str, *pairs: tuple[str, object]) -> str:
+    """The command line that reproduces a training run (recorded in the manifest)."""
+    return f"rta train {verb} " + " ".join(
+        f"{flag} {shlex.quote(str(value))}" for flag, value in pairs
+    )
+
+
+def _bar(total: int, desc: str) -> Any:
+    """A tqdm progress bar on stderr, or None without tqdm."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=desc, file=sys.stderr)
+
+
 def _cmd_all(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ..planning.fit import build_generative
 
-    cmd = "rta train all " + " ".join(
-        shlex.quote(x)
-        for x in (
-            "--data-dir",
-            args.data_dir,
-            "--out",
-            args.out,
-            "--seed",
-            str(args.seed),
-            "--folds",
-            str(args.folds),
-        )
+    cmd = _command(
+        "all",
+        ("--data-dir", args.data_dir),
+        ("--out", args.out),
+        ("--seed", args.seed),
+        ("--folds", args.folds),
     )
     gen = build_generative(args.data_dir, args.out, command=cmd)
     occ = gen["provenance"]["occlusion"]
@@ -63,11 +73,7 @@ def _cmd_all(args: argparse.Namespace) -> int:
     if rc == 0 and frames.is_dir():
         from ..monitors.ood_train import train_ood
 
-        try:
-            from tqdm import tqdm
-        except ImportError:  # pragma: no cover
-            tqdm = None
-        bar = tqdm(total=300, desc="OOD VAE", file=sys.stderr) if tqdm else None
+        bar = _bar(300, "OOD VAE")
         entry = train_ood(
             frames,
             args.out,
@@ -83,30 +89,19 @@ def _cmd_all(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
     from .train import train_surrogate
 
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        tqdm = None
-    total = 2 * args.folds + 2
-    bar = tqdm(total=total, desc="training", file=sys.stderr) if tqdm else None
+    bar = _bar(2 * args.folds + 2, "training")
 
     def progress(msg: str) -> None:
         if bar is not None:
             bar.set_postfix_str(msg)
             bar.update(1)
 
-    cmd = "rta train surrogate " + " ".join(
-        shlex.quote(x)
-        for x in (
-            "--data",
-            args.data,
-            "--out",
-            args.out,
-            "--seed",
-            str(args.seed),
-            "--folds",
-            str(args.folds),
-        )
+    cmd = _command(
+        "surrogate",
+        ("--data", args.data),
+        ("--out", args.out),
+        ("--seed", args.seed),
+        ("--folds", args.folds),
     )
     res = train_surrogate(
         args.data,
