@@ -16,13 +16,13 @@ import can
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from rta_can.dbc import load_dbc
-from rta_can.gateway import CanGateway
-from rta_can.mapping import arbiter_config, load_map
-from rta_can.replay import replay
 from test_can import DBC, MAP, drive, write_log
 
 from rta_sdk import Arbiter, load_config
+from rta_sdk.integrations.can.dbc import load_dbc
+from rta_sdk.integrations.can.gateway import CanGateway
+from rta_sdk.integrations.can.mapping import arbiter_config, load_map
+from rta_sdk.integrations.can.replay import replay
 
 SCION = (
     Path(__file__).resolve().parents[2]

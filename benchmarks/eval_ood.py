@@ -27,7 +27,7 @@ from eval_camera_monitors import SHARED, box_blur
 
 from rta_sdk.monitors.image import load_image
 from rta_sdk.monitors.ood import OodConfig, OodDetector
-from rta_sdk.monitors.ood_train import split_indices
+from rta_sdk.training.ood import split_indices
 
 
 def shifts(rng: np.random.Generator) -> dict[str, object]:

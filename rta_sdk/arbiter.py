@@ -62,7 +62,9 @@ def build_surrogate(config: RtaConfig) -> Surrogate:
 
     return OnnxSurrogate.load(
         config.surrogate.models_dir or None,
+        model_set=config.surrogate.model_set,
         controllers=[c.id for c in config.controllers],
+        roles=[c.role for c in config.controllers],
         performance_scale=config.surrogate.performance_scale,
     )
 
@@ -112,7 +114,7 @@ class Arbiter:
 
             try:
                 gen = (
-                    load_generative(cfg.surrogate.models_dir or None)
+                    load_generative(cfg.surrogate.models_dir or None, cfg.surrogate.model_set)
                     if cfg.surrogate.kind == "onnx"
                     else ParametricGenerativeModels()
                 )

@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
         except ImportError as exc:
             missing = sub.add_parser(ep.name, help=f"(unavailable: {exc})")
             missing.set_defaults(func=lambda a, n=ep.name, e=exc: _unavailable(n, e))
-    for name, mod in (("train", "rta_sdk.surrogate.train_cli"),):
+    for name, mod in (("train", "rta_sdk.training.cli"),):
         try:
             import importlib
 

@@ -138,7 +138,8 @@ class MonitorsConfig:
 @dataclass(frozen=True, slots=True)
 class SurrogateConfig:
     kind: Literal["onnx", "table"] = "onnx"
-    models_dir: str = ""  # empty: the models shipped with the SDK
+    models_dir: str = ""  # empty: $RTA_MODELS_DIR, else the models shipped with the SDK
+    model_set: str = ""  # a shipped model set (rta_sdk/models/<set>); empty: the default set
     out_of_domain: Literal["fail-closed", "warn"] = "fail-closed"
     # lambda^p on one speed scale for all controllers, or each normalised by its own maximum
     performance_scale: Literal["common", "per-controller"] = "common"

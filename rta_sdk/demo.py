@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arbiter import Arbiter
+from .clock import ManualClock
 from .config import RtaConfig, load_config, route_from_labels
-from .testing import FakeClock
 from .types import Assessment, Decision, Observation, Verdict
 
 TRACK1_LABELS = [(0, 0, 0, 1), (1, 0, 0, 3), (1, 0, 0, 1), (0, 2, 0, 1), (0, 0, 0, 3)]
@@ -48,7 +48,7 @@ def run_demo(
     max_time_s: float = 400.0,
 ) -> DemoResult:
     cfg = demo_config(strategy, surrogate)
-    clock = FakeClock()
+    clock = ManualClock()
     arb = Arbiter(cfg, clock=clock)
     rng = np.random.default_rng(seed)
     weather = [20.0, 10.0, 10.0, 45.0]

@@ -181,7 +181,7 @@ def test_fails_fast_when_it_cannot_listen_and_restarts(tmp_path) -> None:
         import sys
 
         p2 = subprocess.run(
-            [sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
+            [sys.executable, "-m", "rta_sdk.integrations.zenoh", "--config", str(cfg)],
             capture_output=True,
             text=True,
             timeout=30,

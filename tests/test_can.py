@@ -10,17 +10,16 @@ import pytest
 can = pytest.importorskip("can")
 pytest.importorskip("cantools")
 
-from rta_can.dbc import DbcError, load_dbc  # noqa: E402
-from rta_can.decode import toyota_checksum  # noqa: E402
-from rta_can.gateway import CanGateway  # noqa: E402
-from rta_can.mapping import arbiter_config, load_map  # noqa: E402
-from rta_can.replay import replay  # noqa: E402
-
 from rta_sdk import Arbiter, ConfigError, load_config  # noqa: E402
 from rta_sdk.cli import main  # noqa: E402
+from rta_sdk.integrations.can.dbc import DbcError, load_dbc  # noqa: E402
+from rta_sdk.integrations.can.decode import toyota_checksum  # noqa: E402
+from rta_sdk.integrations.can.gateway import CanGateway  # noqa: E402
+from rta_sdk.integrations.can.mapping import arbiter_config, load_map  # noqa: E402
+from rta_sdk.integrations.can.replay import replay  # noqa: E402
 from rta_sdk.records import read_records  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1] / "integrations" / "rta_can" / "data"
+DATA = Path(__file__).resolve().parents[1] / "rta_sdk" / "integrations" / "can" / "data"
 MAP = DATA / "toyota_speed.toml"
 DBC = DATA / "toyota_nodsu_pt_generated.dbc"
 
@@ -167,7 +166,7 @@ def test_map_errors_name_the_key(tmp_path, db) -> None:
     with pytest.raises(ConfigError, match=r"signals\[0\]\.rolee: unknown key"):
         load_map(bad)
     bad.write_text('[[signals]]\nname = "x"\nmessage = "NOPE"\nsignal = "S"\n')
-    from rta_can.decode import FrameDecoder
+    from rta_sdk.integrations.can.decode import FrameDecoder
 
     with pytest.raises(ConfigError, match="message 'NOPE' is not in the DBC"):
         FrameDecoder(load_map(bad), db)

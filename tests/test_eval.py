@@ -1,16 +1,11 @@
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integrations"))
-
 
 def test_quick_grid_is_reproducible_and_reports(shared_data, tmp_path) -> None:
-    from rta_eval.campaign import grid, local_executor, report, run_campaign
+    from rta_sdk.integrations.eval.campaign import grid, local_executor, report, run_campaign
 
     d = shared_data / "dynamic-simplex"
     tasks = grid(2, configs=("LBC", "DS"), faults=("none", "permanent"), tracks=(1, 4))
@@ -24,7 +19,7 @@ def test_quick_grid_is_reproducible_and_reports(shared_data, tmp_path) -> None:
 
 
 def test_permanent_fault_puts_safety_in_charge(shared_data) -> None:
-    from rta_eval.sim import Outcomes, load_track, run
+    from rta_sdk.integrations.eval.sim import Outcomes, load_track, run
 
     d = shared_data / "dynamic-simplex"
     o = Outcomes(d / "historical_segments.csv")
@@ -40,9 +35,8 @@ def test_permanent_fault_puts_safety_in_charge(shared_data) -> None:
 
 
 def test_outcomes_exclude_the_training_rows(shared_data) -> None:
-    from rta_eval.sim import Outcomes
-
-    from rta_sdk.surrogate.data import outcome_rows, read_segments
+    from rta_sdk.integrations.eval.sim import Outcomes
+    from rta_sdk.training.data import outcome_rows, read_segments
 
     csv = shared_data / "dynamic-simplex" / "historical_segments.csv"
     held = Outcomes(csv)

@@ -14,7 +14,7 @@ from rta_sdk import ModelLoadError
 from rta_sdk.monitors.ood import OodConfig, OodDetector, power_martingale, preprocess, smm
 from rta_sdk.types import Verdict
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
+MODELS = Path(__file__).resolve().parents[1] / "rta_sdk" / "models"
 
 
 def test_smm_worked_numbers() -> None:
@@ -69,7 +69,7 @@ def test_preprocess_shape_and_errors() -> None:
 
 def test_real_frames_nominal_quiet_other_domain_alarms(shared_data) -> None:
     from rta_sdk.monitors.image import load_image
-    from rta_sdk.monitors.ood_train import split_indices
+    from rta_sdk.training.ood import split_indices
 
     files = sorted(glob.glob(str(shared_data / "dynamic-simplex" / "camera" / "*.png")))
     held = [load_image(files[i]) for i in split_indices(len(files))["held_out"]]
@@ -86,7 +86,7 @@ def test_training_pipeline_is_deterministic(tmp_path) -> None:
     pytest.importorskip("PIL")
     from PIL import Image
 
-    from rta_sdk.monitors.ood_train import train_ood
+    from rta_sdk.training.ood import train_ood
 
     frames = tmp_path / "frames"
     frames.mkdir()

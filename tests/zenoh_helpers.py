@@ -65,7 +65,7 @@ def write_config(
 
 def start_bridge(cfg: Path) -> subprocess.Popen[str]:
     p = subprocess.Popen(
-        [sys.executable, "-m", "rta_zenoh", "--config", str(cfg)],
+        [sys.executable, "-m", "rta_sdk.integrations.zenoh", "--config", str(cfg)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

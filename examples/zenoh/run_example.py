@@ -118,7 +118,7 @@ def main() -> int:
         f'[arbiter]\nconfig = "arbiter.toml"\n'
     )
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "rta_zenoh", "--config", str(tmp / "bridge.toml")],
+        [sys.executable, "-m", "rta_sdk.integrations.zenoh", "--config", str(tmp / "bridge.toml")],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         text=True,

@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..artifacts import ModelSet
 from ..errors import ModelLoadError
 from ..types import Assessment, Verdict
 
@@ -91,24 +92,26 @@ class OodDetector:
         models_dir: str | Path | None = None,
         cfg: OodConfig | None = None,
         component: str | None = None,
+        model_set: str = "",
     ) -> None:
-        from ..surrogate.onnx import load_manifest, single_thread_session, verify_file
-
         self.cfg = cfg or OodConfig()
         self.component = component
-        d, manifest = load_manifest(models_dir)
-        spec = manifest.get("ood")
-        if not isinstance(spec, dict):
-            raise ModelLoadError(f"{d}/manifest.json: no 'ood' entry")
-        vae = d / str(spec.get("file", ""))
-        cal = d / str(spec.get("calibration", {}).get("file", ""))
-        verify_file(vae, str(spec.get("sha256", "")))
-        verify_file(cal, str(spec.get("calibration", {}).get("sha256", "")))
-        self._sess = single_thread_session(vae)
-        calib = json.loads(cal.read_text(encoding="utf-8"))
-        self.calibration = np.sort(np.asarray(calib["scores"], dtype=np.float64))
-        self.shape = (int(spec["input_hw"][0]), int(spec["input_hw"][1]))
-        self.latent = int(spec["latent"])
+        models = ModelSet.locate(models_dir, model_set)
+        spec = models.entry("ood")
+        try:
+            self._sess = models.session(spec)
+            calib = json.loads(models.read_entry(spec["calibration"]).decode("utf-8"))
+            self.calibration = np.sort(np.asarray(calib["scores"], dtype=np.float64).ravel())
+            self.shape = (int(spec["input_hw"][0]), int(spec["input_hw"][1]))
+            self.latent = int(spec["latent"])
+        except ModelLoadError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            raise ModelLoadError(
+                f"{models.label}: malformed 'ood' manifest entry ({type(exc).__name__}: {exc})"
+            ) from exc
+        if self.calibration.size == 0 or not np.isfinite(self.calibration).all():
+            raise ModelLoadError(f"{models.label}: OOD calibration scores empty or not finite")
         self._rng = np.random.default_rng(self.cfg.seed)
         self._s = 0.0
         self.digest = str(spec["sha256"])

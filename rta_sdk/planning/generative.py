@@ -20,10 +20,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from ..artifacts import ModelSet
 from ..errors import ModelLoadError
 
 
@@ -111,10 +112,22 @@ class ParametricGenerativeModels:
     @staticmethod
     def from_json(path: str | Path) -> ParametricGenerativeModels:
         try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
+            data = Path(path).read_bytes()
+        except OSError as exc:
             raise ModelLoadError(f"{path}: unreadable generative models ({exc})") from exc
-        p = data.get("parameters", data)
+        return ParametricGenerativeModels.from_json_bytes(data, str(path))
+
+    @staticmethod
+    def from_json_bytes(blob: bytes, label: str = "") -> ParametricGenerativeModels:
+        try:
+            data = json.loads(blob.decode("utf-8"))
+            p = data.get("parameters", data)
+            return ParametricGenerativeModels._from_parameters(p, label)
+        except (ValueError, TypeError, AttributeError, KeyError) as exc:
+            raise ModelLoadError(f"{label}: unreadable generative models ({exc})") from exc
+
+    @staticmethod
+    def _from_parameters(p: dict[str, Any], label: str) -> ParametricGenerativeModels:
         return ParametricGenerativeModels(
             weather_step_size=float(p.get("weather_step_size", 5.0)),
             weibull_shape=float(p.get("weibull_shape", 1.5)),
@@ -123,21 +136,20 @@ class ParametricGenerativeModels:
             alarm_mean_duration_s=float(p.get("alarm_mean_duration_s", 5.0)),
             occlusion_decay=float(p.get("occlusion_decay", 50.0)),
             tunnel_road_types=tuple(float(x) for x in p.get("tunnel_road_types", ())),
-            source=str(path),
+            source=label,
         )
 
 
-def load_generative(models_dir: str | Path | None = None) -> ParametricGenerativeModels:
+def load_generative(
+    models_dir: str | Path | None = None, model_set: str = ""
+) -> ParametricGenerativeModels:
     """The shipped generative models, verified against the manifest's sha256.
 
     No ``generative`` entry in the manifest: the documented parametric defaults.
     """
-    from ..surrogate.onnx import load_manifest, verify_file
-
-    d, manifest = load_manifest(models_dir)
-    entry = manifest.get("generative")
+    models = ModelSet.locate(models_dir, model_set)
+    entry = models.manifest.get("generative")
     if not isinstance(entry, dict):
         return ParametricGenerativeModels()
-    path = d / str(entry.get("file", ""))
-    verify_file(path, str(entry.get("sha256", "")))
-    return ParametricGenerativeModels.from_json(path)
+    data = models.read_entry(entry)
+    return ParametricGenerativeModels.from_json_bytes(data, models.where(str(entry["file"])))

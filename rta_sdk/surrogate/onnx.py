@@ -4,7 +4,10 @@ Loading checks, in order, and raises :class:`~rta_sdk.errors.ModelLoadError` nam
 and what differs: the manifest exists and parses; the model file exists; its sha256 equals
 the manifest's; the manifest's input features equal the schema's names and order; the
 graph's input and outputs are those the manifest lists; the manifest scores as many
-controllers as the ladder has. Sessions are single-threaded.
+controllers as the ladder has, in the ladder's order (by role, or by id where the manifest
+gives no roles). Any malformed entry is a ``ModelLoadError``, never a raw ``KeyError``.
+Files come through :class:`~rta_sdk.artifacts.ModelSet` (package resources by default).
+Sessions are single-threaded.
 
 Scoring flags inputs outside the training support (per-feature range, and scene-label
 combinations never seen in training) with ``Scores.in_domain = False``; NaN input raises
@@ -13,70 +16,17 @@ combinations never seen in training) with ``Scores.in_domain = False``; NaN inpu
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..artifacts import ModelSet, single_thread_session
 from ..errors import ModelInputError, ModelLoadError
 from ..schema import FeatureSchema, av_schema
 from ..types import Scores
-from .data import sha256_file
-
-
-def single_thread_session(path: Path) -> Any:
-    """An onnxruntime session with one intra-op and one inter-op thread, CPU provider."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    so.log_severity_level = 3
-    try:
-        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-    except Exception as exc:
-        raise ModelLoadError(f"{path}: onnxruntime cannot load it ({exc})") from exc
-
-
-def default_models_dir() -> Path:
-    """RTA_MODELS_DIR, else the source tree's ``models/``, else the installed share dir."""
-    env = os.environ.get("RTA_MODELS_DIR")
-    if env:
-        return Path(env)
-    here = Path(__file__).resolve().parents[2] / "models"
-    if (here / "manifest.json").is_file():
-        return here
-    return Path(sys.prefix) / "share" / "rta-sdk" / "models"
-
-
-def load_manifest(models_dir: str | Path | None = None) -> tuple[Path, dict[str, Any]]:
-    d = Path(models_dir) if models_dir else default_models_dir()
-    mpath = d / "manifest.json"
-    if not mpath.is_file():
-        raise ModelLoadError(f"{mpath}: model manifest not found")
-    try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelLoadError(f"{mpath}: unreadable manifest ({exc})") from exc
-    if not isinstance(manifest, dict) or manifest.get("format") != "rta-sdk-models":
-        raise ModelLoadError(f"{mpath}: not an rta-sdk model manifest")
-    return d, manifest
-
-
-def verify_file(path: Path, expected_sha256: str) -> None:
-    if not path.is_file():
-        raise ModelLoadError(f"{path}: model file missing")
-    got = sha256_file(path)
-    if got != expected_sha256:
-        raise ModelLoadError(
-            f"{path}: sha256 mismatch (manifest {expected_sha256[:16]}..., file {got[:16]}...): "
-            "the file was modified or replaced"
-        )
 
 
 class OnnxSurrogate:
@@ -84,32 +34,54 @@ class OnnxSurrogate:
 
     def __init__(
         self,
-        models_dir: Path,
-        manifest: Mapping[str, Any],
+        models: ModelSet,
         *,
         schema: FeatureSchema | None = None,
         controllers: Sequence[str] | None = None,
+        roles: Sequence[str] | None = None,
         performance_scale: str = "common",
     ) -> None:
         self.schema = schema or av_schema()
-        spec = manifest.get("surrogate")
-        if not isinstance(spec, Mapping):
-            raise ModelLoadError(f"{models_dir}/manifest.json: no 'surrogate' entry")
-        path = models_dir / str(spec.get("file", ""))
-        verify_file(path, str(spec.get("sha256", "")))
-        feats = list(spec.get("input", {}).get("features", []))
+        spec = models.entry("surrogate")
+        where = models.where(str(spec.get("file", "surrogate")))
+        try:
+            self._configure(models, spec, where, controllers, roles, performance_scale)
+        except ModelLoadError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            # a malformed manifest is a model-load failure, never a raw KeyError
+            raise ModelLoadError(
+                f"{where}: malformed 'surrogate' manifest entry ({type(exc).__name__}: {exc})"
+            ) from exc
+
+    def _configure(
+        self,
+        models: ModelSet,
+        spec: Mapping[str, Any],
+        where: str,
+        controllers: Sequence[str] | None,
+        roles: Sequence[str] | None,
+        performance_scale: str,
+    ) -> None:
+        data = models.read_entry(spec)
+        feats = list(spec["input"]["features"])
         if feats != list(self.schema.names):
             raise ModelLoadError(
-                f"{path}: schema mismatch: model inputs {feats} != schema {list(self.schema.names)}"
+                f"{where}: schema mismatch: model inputs {feats} "
+                f"!= schema {list(self.schema.names)}"
             )
-        ctrls = [c["id"] for c in spec.get("controllers", [])]
+        entries = list(spec["controllers"])
+        ctrls = [str(c["id"]) for c in entries]
         if controllers is not None and len(controllers) != len(ctrls):
             raise ModelLoadError(
-                f"{path}: the model scores {len(ctrls)} controllers {ctrls}, "
+                f"{where}: the model scores {len(ctrls)} controllers {ctrls}, "
                 f"the ladder has {len(controllers)} {list(controllers)}"
             )
+        _check_ladder(where, entries, controllers, roles)
         self.controller_ids = ctrls
-        vmax = [float(c.get("speed_max_mps", 1.0)) for c in spec.get("controllers", [])]
+        vmax = [float(c.get("speed_max_mps", 1.0)) for c in entries]
+        if not all(math.isfinite(v) and v > 0 for v in vmax):
+            raise ModelLoadError(f"{where}: speed_max_mps must be positive numbers, got {vmax}")
         self.speed_scale_mps = max(vmax) if vmax else 1.0
         if performance_scale == "common":
             # each controller's speed is normalised by its own maximum in the data; put them
@@ -121,29 +93,32 @@ class OnnxSurrogate:
         else:
             raise ValueError("performance_scale must be 'common' or 'per-controller'")
         self.speed_max_mps = tuple(vmax)
-        self._session = single_thread_session(path)
+        self._session = single_thread_session(data, where)
         in_name = str(spec["input"].get("name", "features"))
         inputs = [i.name for i in self._session.get_inputs()]
         if inputs != [in_name]:
-            raise ModelLoadError(f"{path}: graph inputs {inputs} != manifest [{in_name!r}]")
+            raise ModelLoadError(f"{where}: graph inputs {inputs} != manifest [{in_name!r}]")
         self._speed_out = [f"speed_{c}" for c in ctrls]
         self._col_out = [f"collision_{c}" for c in ctrls]
         outs = {o.name for o in self._session.get_outputs()}
         missing = [n for n in self._speed_out + self._col_out if n not in outs]
         if missing:
-            raise ModelLoadError(f"{path}: graph lacks outputs {missing}")
+            raise ModelLoadError(f"{where}: graph lacks outputs {missing}")
         self._in = in_name
         self._outs = self._speed_out + self._col_out
         dom = spec.get("domain", {})
-        self._lo = np.asarray(dom.get("min", [-np.inf] * len(feats)), dtype=np.float64)
-        self._hi = np.asarray(dom.get("max", [np.inf] * len(feats)), dtype=np.float64)
+        n = len(feats)
+        self._lo = np.asarray(dom.get("min", [-np.inf] * n), dtype=np.float64).reshape(n)
+        self._hi = np.asarray(dom.get("max", [np.inf] * n), dtype=np.float64).reshape(n)
+        label_names = list(dom.get("scene_label_features", feats[:4]))
+        self._label_cols = [feats.index(name) for name in label_names]
         self._labels = {tuple(int(v) for v in x) for x in dom.get("scene_labels_seen", [])}
         self._lo_list = [float(v) for v in self._lo]
         self._hi_list = [float(v) for v in self._hi]
         self._perf_list = [float(v) for v in self._perf_factor]
         self._k = len(ctrls)
         self._digest = str(spec["sha256"])
-        self.path = path
+        self.path = where
         self.metrics = spec.get("metrics_cv", {})
         self._names = self.schema.names
 
@@ -151,13 +126,18 @@ class OnnxSurrogate:
     def load(
         models_dir: str | Path | None = None,
         *,
+        model_set: str = "",
         schema: FeatureSchema | None = None,
         controllers: Sequence[str] | None = None,
+        roles: Sequence[str] | None = None,
         performance_scale: str = "common",
     ) -> OnnxSurrogate:
-        d, manifest = load_manifest(models_dir)
         return OnnxSurrogate(
-            d, manifest, schema=schema, controllers=controllers, performance_scale=performance_scale
+            ModelSet.locate(models_dir, model_set),
+            schema=schema,
+            controllers=controllers,
+            roles=roles,
+            performance_scale=performance_scale,
         )
 
     @property
@@ -171,7 +151,7 @@ class OnnxSurrogate:
     def in_domain(self, X: np.ndarray) -> np.ndarray:
         ok = np.all((self._lo <= X) & (self._hi >= X), axis=1)
         if self._labels:
-            lab = [tuple(int(v) for v in r) for r in X[:, :4]]
+            lab = [tuple(int(v) for v in r) for r in X[:, self._label_cols]]
             ok &= np.array([t in self._labels for t in lab], dtype=bool)
         return np.asarray(ok, dtype=bool)
 
@@ -205,7 +185,7 @@ class OnnxSurrogate:
         lo, hi = self._lo_list, self._hi_list
         d = all(lo[i] <= v <= hi[i] for i, v in enumerate(row))
         if d and self._labels:
-            d = (int(row[0]), int(row[1]), int(row[2]), int(row[3])) in self._labels
+            d = tuple(int(row[i]) for i in self._label_cols) in self._labels
         k = self._k
         f = self._perf_list
         out = []
@@ -214,3 +194,29 @@ class OnnxSurrogate:
             c = min(max(float(res[k + j][0, 0]), 0.0), 1.0)
             out.append(Scores(sp, c, d))
         return tuple(out)
+
+
+def _check_ladder(
+    where: str,
+    entries: Sequence[Mapping[str, Any]],
+    controllers: Sequence[str] | None,
+    roles: Sequence[str] | None,
+) -> None:
+    """The model's controller order must be the ladder's: by role where the manifest gives
+    roles, else by id. Swapped manifest entries would otherwise swap the scores silently."""
+    if all("role" in c for c in entries):
+        got = [str(c["role"]) for c in entries]
+        if roles is not None and got != list(roles):
+            raise ModelLoadError(
+                f"{where}: the model's controller roles {got} do not match the ladder's "
+                f"{list(roles)} (performant first, safety last)"
+            )
+        if roles is None and (got[:1] != ["performant"] or got[-1:] != ["safety"]):
+            raise ModelLoadError(f"{where}: controller roles {got}: performant first, safety last")
+        return
+    ids = [str(c["id"]) for c in entries]
+    if controllers is not None and ids != list(controllers):
+        raise ModelLoadError(
+            f"{where}: the model's controllers {ids} are not the ladder's {list(controllers)} "
+            "in order (give each manifest controller a 'role' to match by role)"
+        )

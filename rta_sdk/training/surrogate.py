@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..artifacts import sha256_file
 from ..errors import require
 from ..schema import av_schema
 from .data import (
@@ -31,7 +32,6 @@ from .data import (
     SegmentTable,
     outcome_rows,
     read_segments,
-    sha256_file,
 )
 from .metrics import collision_metrics, speed_metrics
 
@@ -374,7 +374,12 @@ def train_surrogate(
                 for head in ("speed", "collision")
             },
             "controllers": [
-                {"id": cid, "source": CONTROLLER_NAMES[k], "speed_max_mps": SPEED_MAX_MPS[k]}
+                {
+                    "id": cid,
+                    "role": ("performant", "safety")[k],
+                    "source": CONTROLLER_NAMES[k],
+                    "speed_max_mps": SPEED_MAX_MPS[k],
+                }
                 for k, cid in enumerate(CONTROLLER_IDS)
             ],
             "schema": schema.to_dict(),
@@ -398,7 +403,7 @@ def train_surrogate(
             "held_out_for_simulation": {
                 "rows": int(held.sum()),
                 "share_of_groups": HOLDOUT_SHARE if holdout else 0.0,
-                "rule": "rta_sdk.surrogate.data.outcome_rows: whole condition groups (columns "
+                "rule": "rta_sdk.training.data.outcome_rows: whole condition groups (columns "
                 "0-7) by sha256 of their values",
             },
         },

@@ -24,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from ..artifacts import sha256_file
 from ..errors import require
-from ..surrogate.data import DataError, sha256_file
+from .data import DataError
 
 
 def fit_weibull(times: np.ndarray, censored: np.ndarray | None = None) -> tuple[float, float]:

@@ -25,7 +25,7 @@ import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Observation, Verdict, load_config
 from rta_sdk.config import route_from_labels
-from rta_sdk.surrogate.data import SPEED_MAX_MPS, outcome_rows, read_segments
+from rta_sdk.training.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
 CONFIGS = {

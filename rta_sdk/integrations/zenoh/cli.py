@@ -1,4 +1,4 @@
-"""``rta bridge`` and ``python -m rta_zenoh``."""
+"""``rta bridge`` and ``python -m rta_sdk.integrations.zenoh``."""
 
 from __future__ import annotations
 
@@ -37,6 +37,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(prog="python -m rta_zenoh")
+    p = argparse.ArgumentParser(prog="python -m rta_sdk.integrations.zenoh")
     _args(p)
     return run(p.parse_args())

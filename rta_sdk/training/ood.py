@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from ..artifacts import sha256_file
 from ..errors import require
-from ..surrogate.data import sha256_file
-from .image import load_image
-from .ood import preprocess
+from ..monitors.image import load_image
+from ..monitors.ood import preprocess
 
 INPUT_HW = (72, 128)
 LATENT = 32

@@ -7,7 +7,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-DEFAULT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "dynamic-simplex"
+# the authors' data are not shipped: $RTA_DATA_DIR, else ../shared/data beside the checkout
+DEFAULT_DATA = Path(os.environ.get("RTA_DATA_DIR", "../shared/data")) / "dynamic-simplex"
 
 
 def add_parser(sub: Any) -> None:

@@ -52,7 +52,7 @@ def _bar(total: int, desc: str) -> Any:
 def _cmd_all(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..planning.fit import build_generative
+    from .generative import build_generative
 
     cmd = _command(
         "all",
@@ -71,7 +71,7 @@ def _cmd_all(args: argparse.Namespace) -> int:
     rc = _cmd_train(args, cmd)
     frames = Path(args.data_dir) / "camera"
     if rc == 0 and frames.is_dir():
-        from ..monitors.ood_train import train_ood
+        from .ood import train_ood
 
         bar = _bar(300, "OOD VAE")
         entry = train_ood(
@@ -87,7 +87,7 @@ def _cmd_all(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
-    from .train import train_surrogate
+    from .surrogate import train_surrogate
 
     bar = _bar(2 * args.folds + 2, "training")
 
@@ -119,9 +119,9 @@ def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
 
 
 def evaluate(data: str, models: str | None) -> dict[str, Any]:
+    from ..surrogate.onnx import OnnxSurrogate
     from .data import read_segments
     from .metrics import collision_metrics, speed_metrics
-    from .onnx import OnnxSurrogate
 
     table = read_segments(data)
     sur = OnnxSurrogate.load(models, performance_scale="per-controller")

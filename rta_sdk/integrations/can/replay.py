@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from rta_sdk import Arbiter, RtaConfig
+from rta_sdk.clock import ManualClock
 from rta_sdk.records import RecordWriter
-from rta_sdk.testing import FakeClock
 
 from .decode import FrameDecoder, ObservationBuilder
 from .mapping import SignalMap, arbiter_config
@@ -86,7 +86,7 @@ def replay(
     dec = FrameDecoder(smap, db, cmd_ids)
     builder = ObservationBuilder(smap, dec)
     cfg = arbiter_config(smap, config)
-    clock = FakeClock()
+    clock = ManualClock()
     writer = RecordWriter(records) if records else None
     arb = Arbiter(cfg, clock=clock, records=writer)
     period = 1.0 / smap.step.rate_hz

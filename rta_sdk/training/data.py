@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..artifacts import sha256_file
 from ..errors import RtaError
 
 N_COLUMNS = 17
@@ -69,14 +70,6 @@ def outcome_rows(X: np.ndarray, share: float = HOLDOUT_SHARE) -> np.ndarray:
             v = cache[key] = h < share
         out[i] = v
     return out
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def read_segments(path: str | Path) -> SegmentTable:

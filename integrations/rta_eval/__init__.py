@@ -1,6 +1,0 @@
-"""rta_eval: a trace-driven simulator on the authors' CARLA runs and the paper's experiments.
-
-See docs/results.md.
-"""
-
-__all__ = ["sim"]
