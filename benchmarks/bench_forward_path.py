@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import numpy as np
 from _stats import machine, summary_us, table, timeit_ns
 
-from rta_sdk import Arbiter, Observation, load_config
+from rta_sdk import Arbiter, Observation
+from rta_sdk.config import config_from_mapping
 from rta_sdk.records import RecordWriter
 from rta_sdk.testing import nominal_av_features
 from rta_sdk.types import Assessment, Verdict
@@ -40,7 +41,7 @@ def make_obs(n: int) -> list[Observation]:
 
 
 def run_case(cfg_over: dict, n: int, records: bool = False) -> dict[str, float]:
-    cfg = load_config({"strategy": "simplex", **cfg_over})
+    cfg = config_from_mapping({"strategy": "simplex", **cfg_over})
     rec = None
     tmp = None
     if records:
@@ -60,8 +61,7 @@ def run_case(cfg_over: dict, n: int, records: bool = False) -> dict[str, float]:
 
 def planning_case(n: int, planning: bool) -> dict[str, float]:
     """DS arbiter; the forward path is timed alone (step() minus the planning slice)."""
-    cfg = load_config(
-        {
+    cfg = config_from_mapping({
             "surrogate": {"kind": "table"},
             "planning": {"max_iterations": 10**9, "budget_ms": 1e9, "slice_ms": 2.0},
         }

@@ -18,7 +18,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_can import DBC, MAP, drive, write_log
 
-from rta_sdk import Arbiter, load_config
+from rta_sdk import Arbiter
+from rta_sdk.config import config_from_mapping
 from rta_sdk.integrations.can.dbc import load_dbc
 from rta_sdk.integrations.can.gateway import CanGateway
 from rta_sdk.integrations.can.mapping import arbiter_config, load_map
@@ -78,7 +79,7 @@ def main() -> None:
     ):
         arb = Arbiter(
             arbiter_config(
-                smap, load_config({"strategy": "simplex", "surrogate": {"kind": "table"}})
+                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
             )
         )
         gw = CanGateway(smap, db, arb, gin, gout)

@@ -45,9 +45,9 @@ def main() -> list[str]:
                 segment_remaining_m=max(1.0, 90.0 - 3.0 * t),
             )
             d = arbiter.step(obs)
-            if not drivers or drivers[-1] != d.forward:
-                print(f"t={t:5.2f}s  {d.forward:<10} {d.reason.value}")
-                drivers.append(d.forward)
+            if not drivers or drivers[-1] != d.controller:
+                print(f"t={t:5.2f}s  {d.controller:<10} {d.reason.value}")
+                drivers.append(d.controller)
     print(arbiter.summary())
     return drivers
 

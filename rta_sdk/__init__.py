@@ -5,7 +5,7 @@ Embedding::
     from rta_sdk import Arbiter, load_config
     arbiter = Arbiter(load_config("rta.toml"))
     decision = arbiter.step(observation)
-    forward_commands_of(decision.forward)
+    forward_commands_of(decision.controller)
 """
 
 from ._version import __version__

@@ -51,6 +51,9 @@ from .types import (
 )
 
 
+FRESHNESS = "freshness"  # the input-freshness verdict's name in the monitor state
+
+
 def build_surrogate(config: RtaConfig) -> Surrogate:
     """The surrogate the config names (``surrogate.kind``)."""
     k = len(config.controllers)
@@ -220,7 +223,7 @@ class Arbiter:
         """Give the planner idle time between steps (optional; step() also plans a slice)."""
         if not self._planning or self._planner is None:
             return None
-        decision = Decision(self._now_s(), self.active, self.active, False, Reason.PLANNING)
+        decision = Decision(self._now_s(), self.active, False, Reason.PLANNING)
         self._plan_slice(decision, {}, budget_ms)
         return self._last_advice
 
@@ -275,7 +278,6 @@ class Arbiter:
         return Decision(
             t_s=t,
             controller=active,
-            forward=active,
             switched=switched,
             reason=reason,
             events=events,
@@ -378,6 +380,12 @@ class Arbiter:
         }
         if self._bank is not None and samples:
             verdicts.update(self._bank.assess(samples, t).assessments)
+        fresh: Assessment | None = None
+        if self._freshness is not None:
+            # input freshness is part of the monitor state Psi: inputs going stale or becoming
+            # fresh again (a controller's commands coming back) is a MONITOR decision event
+            fresh = self._freshness.assess(obs.input_ages_ms, t)
+            verdicts[FRESHNESS] = fresh
         names = tuple(sorted(set(self._known_monitors) | set(verdicts)))
         self._known_monitors = names
         for n in names:
@@ -391,13 +399,12 @@ class Arbiter:
             return self._decision(t, Reason.FIXED, events)
 
         # -- forced forward switch: staleness, alarms, checks ---------------------------
-        if self._freshness is not None:
-            fa = self._freshness.assess(obs.input_ages_ms, t)
-            ctx["freshness"] = fa
-            if fa.verdict is Verdict.CRITICAL:
-                return self._force(t, Reason.STALE_INPUT, fa.detail, events, ctx)
+        if fresh is not None and fresh.verdict is Verdict.CRITICAL:
+            return self._force(t, Reason.STALE_INPUT, fresh.detail, events, ctx)
         mcfg = self.config.monitors
         for name in names:
+            if name == FRESHNESS:
+                continue  # stale safety-relevant inputs forced above; others only warn
             level = _level(verdicts[name])
             if level is Verdict.CRITICAL or (
                 level is Verdict.WARNING and mcfg.warning_forces_switch
@@ -572,7 +579,7 @@ class Arbiter:
             "step": self.steps,
             "events": [e.value for e in d.events],
             "controller": d.controller,
-            "forward": d.forward,
+            "forward": d.controller,
             "shadow": d.shadow,
             "switched": d.switched,
             "switch_kind": d.switch_kind.value if d.switch_kind else None,

@@ -15,7 +15,7 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
     from .config import load_config, to_toml
 
     try:
-        cfg = load_config(args.file if str(args.file).endswith(".toml") else _read(args.file))
+        cfg = load_config(args.file)
     except ConfigError as exc:
         print(f"{args.file}: {len(exc.problems)} problem(s)", file=sys.stderr)
         for p in exc.problems:
@@ -24,14 +24,6 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
     print(f"# {args.file}: valid; resolved configuration:")
     print(to_toml(cfg.to_dict()), end="")
     return 0
-
-
-def _read(path: str) -> str:
-    try:
-        with open(path, encoding="utf-8") as fh:
-            return fh.read()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
 
 
 def _cmd_config_default(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ import math
 import sys
 import types
 import typing
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -299,15 +300,28 @@ def _placeholder(cls: type[T]) -> T:
         return typing.cast(T, None)
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file as a mapping; unreadable or invalid files raise ConfigError naming it."""
+def _parse_toml(text: str, origin: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML ({exc})") from exc
+    except RecursionError:
+        raise ConfigError(f"{origin}: not valid TOML (nested too deeply)") from None
+
+
+def _read_text(path: str | Path) -> str:
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
+        return p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from exc
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a mapping; unreadable or invalid files raise ConfigError naming it."""
+    return _parse_toml(_read_text(path), str(path))
 
 
 def parse_dataclass(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
@@ -413,8 +427,10 @@ def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
     return errs
 
 
-def config_from_dict(data: Mapping[str, Any], schema: FeatureSchema | None = None) -> RtaConfig:
-    """Build and validate a config from a plain mapping (parsed TOML)."""
+def config_from_mapping(
+    data: Mapping[str, Any], schema: FeatureSchema | None = None
+) -> RtaConfig:
+    """Build and validate a config from a plain mapping (parsed TOML, JSON, code)."""
     errors: list[str] = []
     cfg = _build(RtaConfig, data, "", errors)
     if not errors:
@@ -424,33 +440,43 @@ def config_from_dict(data: Mapping[str, Any], schema: FeatureSchema | None = Non
     return cfg
 
 
+config_from_dict = config_from_mapping  # the earlier name
+
+
+def config_from_toml(
+    text: str, schema: FeatureSchema | None = None, origin: str = "<string>"
+) -> RtaConfig:
+    """Build and validate a config from TOML text."""
+    return config_from_mapping(_parse_toml(text, origin), schema)
+
+
 def load_config(
-    source: str | Path | Mapping[str, Any] | None = None,
+    path: str | Path | None = None,
     schema: FeatureSchema | None = None,
 ) -> RtaConfig:
-    """Load a config from a TOML file path, a TOML string, a mapping, or the default (None)."""
-    if source is None:
-        return config_from_dict({}, schema)
-    if isinstance(source, Mapping):
-        return config_from_dict(source, schema)
-    text: str
-    origin: str
-    if isinstance(source, Path) or (
-        isinstance(source, str) and "\n" not in source and source.endswith(".toml")
-    ):
-        path = Path(source)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-        origin = str(path)
-    else:
-        text, origin = str(source), "<string>"
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{origin}: not valid TOML ({exc})") from exc
-    return config_from_dict(data, schema)
+    """Load a config from a TOML file (any name), or the documented defaults (None).
+
+    Build one from TOML text with :func:`config_from_toml` and from a mapping with
+    :func:`config_from_mapping`. (Passing either here still works for one release, with a
+    ``DeprecationWarning``.)
+    """
+    if path is None:
+        return config_from_mapping({}, schema)
+    if isinstance(path, Mapping):
+        warnings.warn(
+            "load_config(mapping) is deprecated; use config_from_mapping(mapping)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return config_from_mapping(path, schema)
+    if isinstance(path, str) and "\n" in path:
+        warnings.warn(
+            "load_config(toml_text) is deprecated; use config_from_toml(text)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return config_from_toml(path, schema)
+    return config_from_toml(_read_text(path), schema, origin=str(path))
 
 
 def default_config_text() -> str:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .arbiter import Arbiter
 from .clock import ManualClock
-from .config import RtaConfig, load_config, route_from_labels
+from .config import RtaConfig, config_from_mapping, route_from_labels
 from .types import Assessment, Decision, Observation, Verdict
 
 TRACK1_LABELS = [(0, 0, 0, 1), (1, 0, 0, 3), (1, 0, 0, 1), (0, 2, 0, 1), (0, 0, 0, 3)]
@@ -33,7 +33,7 @@ class DemoResult:
 
 def demo_config(strategy: str = "dynamic-simplex", surrogate: str = "onnx") -> RtaConfig:
     route = route_from_labels(TRACK1_LABELS, TRACK1_LENGTHS_M)
-    base = load_config({"strategy": strategy, "surrogate": {"kind": surrogate}})
+    base = config_from_mapping({"strategy": strategy, "surrogate": {"kind": surrogate}})
     import dataclasses
 
     return dataclasses.replace(base, route=route)
@@ -112,9 +112,9 @@ def run_demo(
                 line += f" shadow={d.shadow}"
             timeline.append(line)
         # kinematics: approach the driving controller's surrogate speed
-        idx = ids.index(d.forward)
+        idx = ids.index(d.controller)
         perf = d.scores[idx].performance if d.scores else 0.5
-        target = perf * vmax[d.forward]
+        target = perf * vmax[d.controller]
         if d.control_action is not None and d.control_action.speed_cap_mps is not None:
             target = min(target, d.control_action.speed_cap_mps)
         speed += max(-3.0 * dt_s, min(2.0 * dt_s, target - speed))
@@ -131,7 +131,7 @@ def run_demo(
     summary["completed"] = seg >= len(cfg.route)
     times: dict[str, float] = {}
     for d in decisions:
-        times[d.forward] = times.get(d.forward, 0.0) + dt_s
+        times[d.controller] = times.get(d.controller, 0.0) + dt_s
     summary["time_under_s"] = {k: round(v, 2) for k, v in times.items()}
     if not math.isfinite(t):
         summary["completed"] = False

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
@@ -270,19 +271,20 @@ class PlannerAdvice:
     stopped: str = ""
     q_values: tuple[float, ...] = ()
     visits: tuple[int, ...] = ()
+    kernel: str = ""  # which search implementation answered (e.g. "python", "numba")
 
 
 @dataclass(frozen=True, slots=True)
 class Decision:
     """The arbiter's output for one step.
 
-    ``forward`` is the controller whose commands the adapter forwards now: during a reverse
-    handover it is still the outgoing controller, while ``shadow`` warms up.
+    ``controller`` is the controller in charge: the one whose commands the adapter forwards
+    now. During a reverse handover it is still the outgoing controller, while ``shadow``
+    names the incoming one, warming up.
     """
 
     t_s: float
     controller: str
-    forward: str
     switched: bool
     reason: Reason
     events: tuple[EventKind, ...] = ()
@@ -294,3 +296,14 @@ class Decision:
     switches: int = 0
     fault: bool = False
     detail: str = ""
+
+    @property
+    def forward(self) -> str:
+        """Deprecated alias of :attr:`controller` (it always had the same value)."""
+        warnings.warn(
+            "Decision.forward is deprecated and will be removed in rta-sdk 0.3; "
+            "use Decision.controller",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.controller

@@ -7,7 +7,8 @@ import math
 import pytest
 from helpers import NOMINAL, critical, obs
 
-from rta_sdk import Arbiter, Assessment, load_config
+from rta_sdk import Arbiter, Assessment
+from rta_sdk.config import config_from_mapping
 from rta_sdk.records import RecordWriter, read_records
 from rta_sdk.surrogate.table import TableSurrogate
 from rta_sdk.testing import FakeClock
@@ -21,14 +22,14 @@ def table_cfg(**over):
             base[k] = {**base[k], **v}
         else:
             base[k] = v
-    return load_config(base)
+    return config_from_mapping(base)
 
 
 def test_critical_alarm_forces_forward_switch_same_step() -> None:
     a = Arbiter(table_cfg(strategy="simplex"), clock=FakeClock())
     assert a.step(obs(0.0)).controller == "performant"
     d = a.step(obs(0.1, monitors={"occ": critical()}))
-    assert d.controller == "safety" and d.forward == "safety"
+    assert d.controller == "safety"
     assert d.switched and d.switch_kind is SwitchKind.FORWARD
     assert d.reason is Reason.CRITICAL_ALARM
     assert d.control_action is not None and d.control_action.decel_request_mps2 == 3.0
@@ -51,13 +52,13 @@ def test_greedy_reverse_with_warmup_and_handover_speed() -> None:
     a.step(obs(1.0, camera_center_failed=1.0))
     d = a.step(obs(2.0, speed=6.0))  # repair event: myopic reverse requested
     assert d.reason is Reason.REVERSE_REQUESTED and d.shadow == "performant"
-    assert d.forward == "safety"
+    assert d.controller == "safety"
     d = a.step(obs(2.5, speed=6.0))
-    assert d.reason is Reason.HANDOVER_WARMUP and d.forward == "safety"
+    assert d.reason is Reason.HANDOVER_WARMUP and d.controller == "safety"
     d = a.step(obs(3.1, speed=6.0))
-    assert d.reason is Reason.HANDOVER_SPEED and d.forward == "safety"
+    assert d.reason is Reason.HANDOVER_SPEED and d.controller == "safety"
     d = a.step(obs(3.2, speed=3.0))
-    assert d.reason is Reason.HANDOVER_DONE and d.switched and d.forward == "performant"
+    assert d.reason is Reason.HANDOVER_DONE and d.switched and d.controller == "performant"
     assert d.switch_kind is SwitchKind.REVERSE
     assert a.switch_count == 2
 
@@ -157,7 +158,7 @@ def test_failing_surrogate_fails_closed(surrogate, reason) -> None:
 
 
 def test_missing_model_fails_closed_not_crash(tmp_path) -> None:
-    cfg = load_config({"surrogate": {"kind": "onnx", "models_dir": str(tmp_path)}})
+    cfg = config_from_mapping({"surrogate": {"kind": "onnx", "models_dir": str(tmp_path)}})
     a = Arbiter(cfg)
     assert a.model_error and str(tmp_path) in a.model_error
     d = a.step(obs(0.0))

@@ -10,8 +10,9 @@ import pytest
 can = pytest.importorskip("can")
 pytest.importorskip("cantools")
 
-from rta_sdk import Arbiter, ConfigError, load_config  # noqa: E402
+from rta_sdk import Arbiter, ConfigError  # noqa: E402
 from rta_sdk.cli import main  # noqa: E402
+from rta_sdk.config import config_from_mapping  # noqa: E402
 from rta_sdk.integrations.can.dbc import DbcError, load_dbc  # noqa: E402
 from rta_sdk.integrations.can.decode import toyota_checksum  # noqa: E402
 from rta_sdk.integrations.can.gateway import CanGateway  # noqa: E402
@@ -215,7 +216,7 @@ def test_live_gateway_forwards_only_controller_in_charge(smap, db) -> None:
     ):
         arb = Arbiter(
             arbiter_config(
-                smap, load_config({"strategy": "simplex", "surrogate": {"kind": "table"}})
+                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
             )
         )
         gw = CanGateway(smap, db, arb, gw_in, gw_out)
@@ -232,7 +233,7 @@ def test_live_gateway_forwards_only_controller_in_charge(smap, db) -> None:
                 send_round(10.0)
                 time.sleep(0.02)
                 d = gw.poll()
-            assert d.forward == "performant"
+            assert d.controller == "performant"
             got = []
             while (m := actuator.recv(timeout=0.05)) is not None:
                 got.append(m.arbitration_id)
@@ -244,7 +245,7 @@ def test_live_gateway_forwards_only_controller_in_charge(smap, db) -> None:
                 veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
                 time.sleep(0.03)
                 d = gw.poll()
-            assert d.forward == "safety" and arb.fault_counts["stale-input"] >= 1
+            assert d.controller == "safety" and arb.fault_counts["stale-input"] >= 1
             got = []
             while (m := actuator.recv(timeout=0.05)) is not None:
                 got.append(m.arbitration_id)
@@ -262,7 +263,7 @@ def test_live_gateway_silent_controller_goes_stale(smap, db) -> None:
     ):
         arb = Arbiter(
             arbiter_config(
-                smap, load_config({"strategy": "simplex", "surrogate": {"kind": "table"}})
+                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
             )
         )
         gw = CanGateway(smap, db, arb, gw_in, gw_out, max_command_age_ms=100.0)
@@ -279,7 +280,7 @@ def test_live_gateway_silent_controller_goes_stale(smap, db) -> None:
                 veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
                 time.sleep(0.02)
                 d = gw.poll()
-            assert d.forward == "performant"
+            assert d.controller == "performant"
             # the performant controller falls silent; the sensors and the safety controller go on
             t0 = time.monotonic()
             while time.monotonic() - t0 < 0.5:
@@ -287,10 +288,10 @@ def test_live_gateway_silent_controller_goes_stale(smap, db) -> None:
                 veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
                 time.sleep(0.02)
                 d = gw.poll()
-                if d.forward == "safety":
+                if d.controller == "safety":
                     break
             took = time.monotonic() - t0
-            assert d.forward == "safety" and d.reason.value == "critical-alarm"
+            assert d.controller == "safety" and d.reason.value == "critical-alarm"
             assert took < 0.1 + 0.1, took  # within its maximum age (+ a poll and slack)
         finally:
             gw.close()

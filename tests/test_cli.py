@@ -32,7 +32,7 @@ def test_demo_is_deterministic_and_switches_around_the_fault() -> None:
     a, b = run_demo(seed=3), run_demo(seed=3)
     assert a.summary == b.summary and a.timeline == b.timeline
     faults = [d for d in a.decisions if 20.0 <= d.t_s < 45.0]
-    assert all(d.forward == "safety" for d in faults)
+    assert all(d.controller == "safety" for d in faults)
     assert a.summary["forward_switches"] >= 1 and a.summary["reverse_switches"] >= 1
 
 

@@ -4,36 +4,43 @@ import math
 
 import pytest
 
-from rta_sdk import ConfigError, load_config
+from rta_sdk import ConfigError
 from rta_sdk.cli import main
-from rta_sdk.config import RtaConfig, config_from_dict, default_config_text, to_toml
+from rta_sdk.config import (
+    RtaConfig,
+    config_from_dict,
+    config_from_mapping,
+    config_from_toml,
+    default_config_text,
+    to_toml,
+)
 
 
 def test_default_config_text_is_the_default() -> None:
-    assert load_config(default_config_text()) == RtaConfig()
+    assert config_from_toml(default_config_text()) == RtaConfig()
 
 
 def test_resolved_toml_round_trips() -> None:
-    cfg = load_config({"strategy": "greedy-simplex", "reward": {"a3": 0.25}})
-    assert load_config(to_toml(cfg.to_dict())) == cfg
+    cfg = config_from_mapping({"strategy": "greedy-simplex", "reward": {"a3": 0.25}})
+    assert config_from_toml(to_toml(cfg.to_dict())) == cfg
 
 
 def test_unknown_key_names_path_and_allowed() -> None:
     with pytest.raises(ConfigError) as ei:
-        load_config({"reward": {"a4": 1.0}})
+        config_from_mapping({"reward": {"a4": 1.0}})
     (p,) = ei.value.problems
     assert p.startswith("reward.a4: unknown key; allowed names: ['a1', 'a2', 'a3', 'max_switches']")
 
 
 def test_bad_literal_lists_allowed_values() -> None:
     with pytest.raises(ConfigError) as ei:
-        load_config({"strategy": "fancy"})
+        config_from_mapping({"strategy": "fancy"})
     assert "strategy: 'fancy' is not allowed; allowed values: ['dynamic-simplex'" in str(ei.value)
 
 
 def test_every_problem_reported_at_once() -> None:
     with pytest.raises(ConfigError) as ei:
-        load_config({"reward": {"a1": "x"}, "planning": {"budget_ms": True}, "nope": 1})
+        config_from_mapping({"reward": {"a1": "x"}, "planning": {"budget_ms": True}, "nope": 1})
     probs = ei.value.problems
     assert len(probs) == 3
     assert any(p.startswith("planning.budget_ms: expected a number") for p in probs)
@@ -56,8 +63,7 @@ def test_cross_field_rules() -> None:
 
 
 def test_three_controller_ladder_is_valid() -> None:
-    cfg = load_config(
-        {
+    cfg = config_from_mapping({
             "controllers": [
                 {"id": "lbc", "role": "performant"},
                 {"id": "cautious", "role": "intermediate"},
@@ -70,7 +76,7 @@ def test_three_controller_ladder_is_valid() -> None:
 
 def test_nan_rejected() -> None:
     with pytest.raises(ConfigError, match=r"reward\.a1: expected a finite number"):
-        load_config({"reward": {"a1": math.nan}})
+        config_from_mapping({"reward": {"a1": math.nan}})
 
 
 def test_cli_config_check_ok_and_bad(tmp_path, capsys) -> None:
@@ -91,4 +97,4 @@ def test_cli_config_check_ok_and_bad(tmp_path, capsys) -> None:
 
 def test_cli_config_default(capsys) -> None:
     assert main(["config", "default"]) == 0
-    assert load_config(capsys.readouterr().out) == RtaConfig()
+    assert config_from_toml(capsys.readouterr().out) == RtaConfig()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from helpers import NOMINAL, obs
 
-from rta_sdk import Arbiter, av_schema, load_config
-from rta_sdk.config import RewardConfig
+from rta_sdk import Arbiter, av_schema
+from rta_sdk.config import RewardConfig, config_from_mapping
 from rta_sdk.planning.ds_model import (
     EV_FAILURE,
     EV_MONITOR,
@@ -176,7 +176,7 @@ def test_k_controllers_actions() -> None:
 
 
 def planner_cfg(**planning):
-    return load_config({"surrogate": {"kind": "table"}, "planning": planning})
+    return config_from_mapping({"surrogate": {"kind": "table"}, "planning": planning})
 
 
 def state(controller=1, t=0.0, camera=0, segment=0):
@@ -232,8 +232,7 @@ def test_planner_time_slices_and_budget() -> None:
 
 def test_arbiter_plans_reverse_without_blocking_forward_path() -> None:
     clock = FakeClock(autojump_ns=50_000)
-    cfg = load_config(
-        {
+    cfg = config_from_mapping({
             "surrogate": {"kind": "table"},
             "planning": {"max_iterations": 100_000, "budget_ms": 40.0, "slice_ms": 2.0},
             "switching": {"warmup_s": 0.0},

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from helpers import obs
 
-from rta_sdk import Arbiter, load_config
+from rta_sdk import Arbiter
+from rta_sdk.config import config_from_mapping
 from rta_sdk.monitors import FaultClass, MonitorBank, load_monitor_factory
 from rta_sdk.monitors.image import BlurMonitor, OcclusionMonitor, laplacian_variance
 from rta_sdk.types import Assessment, Reason, Verdict
@@ -118,12 +119,13 @@ def test_bank_unknown_on_raise_or_garbage_and_persistence() -> None:
 
 def test_bank_feeds_arbiter_phi_and_fails_closed_on_unknown() -> None:
     bank = MonitorBank({"occ": OcclusionMonitor(component="camera_center_failed"), "bad": Broken()})
-    a = Arbiter(load_config({"strategy": "simplex", "surrogate": {"kind": "table"}}), monitors=bank)
+    cfg = config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
+    a = Arbiter(cfg, monitors=bank)
     q = textured()
     q[:, :100] = 0
     d = a.step(obs(0.0), samples={"occ": q})
     assert d.controller == "safety" and d.reason is Reason.CRITICAL_ALARM
-    b = Arbiter(load_config({"strategy": "simplex", "surrogate": {"kind": "table"}}), monitors=bank)
+    b = Arbiter(cfg, monitors=bank)
     d = b.step(obs(0.0), samples={"occ": textured(), "bad": 0})
     assert d.reason is Reason.MONITOR_UNKNOWN and d.fault
 

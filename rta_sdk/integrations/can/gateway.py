@@ -1,6 +1,6 @@
 """Live CAN adapter: observations from an input bus, the arbiter in the loop, and a gateway
 that re-transmits only the command frames of the controller whose commands are to be
-forwarded now (``Decision.forward``). Every other controller's command frame is suppressed
+forwarded now (``Decision.controller``). Every other controller's command frame is suppressed
 and counted; a command frame older than ``max_command_age_ms`` when it would be sent is
 dropped and counted. A controller in charge whose command frames stop (none within
 ``max_command_age_ms``) is stale: the ``active_commands`` monitor turns CRITICAL and the
@@ -99,7 +99,7 @@ class CanGateway:
         self.decision = d
         for rx, msg in cmds:
             owner = self._cmd[msg.arbitration_id]
-            if owner != d.forward:
+            if owner != d.controller:
                 self.counts[f"suppressed:{owner}"] += 1
             elif now - rx > self.max_cmd_age_s:
                 self.counts["stale-command"] += 1

@@ -105,13 +105,14 @@ def replay(
             clock.advance_ns(now_ns - cur)
         d = arb.step(builder.observation(t))
         if last_d is not None:
-            rep.time_under_s[last_d.forward] = rep.time_under_s.get(last_d.forward, 0.0) + period
+            who = last_d.controller
+            rep.time_under_s[who] = rep.time_under_s.get(who, 0.0) + period
         last_d = d
         rep.steps += 1
         tl = rep.timeline
         tl["t"].append(t)
         tl["speed"].append(builder._kalman.speed_mps if builder._kalman else 0.0)
-        tl["controller"].append(float([c.id for c in cfg.controllers].index(d.forward)))
+        tl["controller"].append(float([c.id for c in cfg.controllers].index(d.controller)))
         tl["alarm"].append(1.0 if d.fault or d.reason.value == "critical-alarm" else 0.0)
 
     try:

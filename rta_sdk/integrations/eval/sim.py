@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from rta_sdk import Arbiter, Assessment, Observation, Verdict, load_config
-from rta_sdk.config import route_from_labels
+from rta_sdk import Arbiter, Assessment, Observation, Verdict
+from rta_sdk.config import config_from_mapping, route_from_labels
 from rta_sdk.training.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
@@ -140,8 +140,7 @@ def run(
     # planning bounded by iterations only (budget and slice unbounded): decisions do not
     # depend on the machine's speed, and the planner times are real
     cfg = dataclasses.replace(
-        load_config(
-            {
+        config_from_mapping({
                 "strategy": CONFIGS[config],
                 "reward": {"a1": a1, "a2": 1.0, "a3": a3},
                 "planning": {"max_iterations": iterations, "budget_ms": 1e9, "slice_ms": 1e9},
@@ -210,9 +209,9 @@ def run(
         if timeline and (d.switched or d.events):
             res.timeline.append(
                 f"t={t:6.1f}s seg={seg} {','.join(e.value for e in d.events) or '-':<20}"
-                f" -> {d.forward:<10} {d.reason.value}"
+                f" -> {d.controller:<10} {d.reason.value}"
             )
-        ctrl = ids.index(d.forward)
+        ctrl = ids.index(d.controller)
         key = (seg, ctrl, cam)
         if key not in drawn:
             drawn[key] = outcomes.draw(lab, cam, w, min(ctrl, 1), rng)

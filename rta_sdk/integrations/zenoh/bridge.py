@@ -5,7 +5,7 @@ input key); one worker thread owns the arbiter and does everything else, so the 
 never shared. The worker wakes on every input and at ``limits.rate_hz``.
 
 Forwarding rules (docs/bridge.md): the output only ever carries the command of the controller
-the arbiter names in ``Decision.forward`` (during a handover: still the outgoing one); a
+the arbiter names in ``Decision.controller`` (during a handover: still the outgoing one); a
 command older than ``command_max_age_ms`` is never forwarded; a missing or stale observation,
 or stale commands of the controller in charge, fail closed to the safety controller; if the
 safety controller's own commands are stale the configured fallback is published instead and
@@ -190,7 +190,7 @@ class Bridge:
         return {
             "v": 1,
             "controller": d.controller if d else None,
-            "forward": d.forward if d else None,
+            "forward": d.controller if d else None,
             "reason": d.reason.value if d else None,
             "switches": d.switches if d else 0,
             "fallback_active": self.fallback_active,
@@ -266,9 +266,9 @@ class Bridge:
         return arb.step(o)
 
     def _publish(self, d: Decision, now: float, trigger: str) -> None:
-        cmd = self._fresh_cmd(d.forward, now)
+        cmd = self._fresh_cmd(d.controller, now)
         if cmd is None:
-            if d.forward == self.safety:
+            if d.controller == self.safety:
                 self.fallback_active = True
                 self._out_seq += 1
                 self._out.put(
@@ -319,14 +319,14 @@ class Bridge:
             now = time.monotonic()
             tick = now >= next_tick
             if new_obs or tick or self.decision is None:
-                prev = self.decision.forward if self.decision else None
+                prev = self.decision.controller if self.decision else None
                 self.decision = self._step(now)
-                if new_obs or self.decision.forward != prev or tick:
+                if new_obs or self.decision.controller != prev or tick:
                     self._publish(self.decision, now, "observation" if new_obs else "tick")
-            elif self.decision is not None and self.decision.forward in new_cmd:
+            elif self.decision is not None and self.decision.controller in new_cmd:
                 self._publish(self.decision, now, "command")
             for c in new_cmd:
-                if self.decision is not None and c != self.decision.forward:
+                if self.decision is not None and c != self.decision.controller:
                     self.counts[f"suppressed:{c}"] += 1
             if tick:
                 next_tick = max(next_tick + period, now)
