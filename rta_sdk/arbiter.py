@@ -1,33 +1,48 @@
 """The arbiter: at every step, which controller's commands drive the system.
 
-Data path (docs/architecture.md): observation -> validation -> monitors and freshness ->
-state (Phi, Psi) -> event detection -> forced forward switch, or at events the myopic
-forward selector and the reverse decision (myopic or planner) -> switching routine ->
-decision -> record. Then, and only then, a slice of planning.
+One :meth:`Arbiter.step` is a pipeline of named stages (docs/architecture.md):
 
-``step`` never raises: every fault (bad observation, time going backwards, a surrogate,
-monitor, check or planner failure, an internal error) fails closed to the safety controller
-with a reason code, and is counted in :attr:`Arbiter.fault_counts`.
+1. ``_validate``        the observation, both input paths, and its time;
+2. ``_observe``         monitor verdicts, input freshness, the state (Phi, Psi) and events;
+3. ``_fixed``           the single-controller baselines;
+4. ``_forced_forward``  stale inputs, alarms and safety checks force the safety controller;
+5. ``_startup_hold``    no selection in the first ``switching.startup_hold_s``;
+6. ``_at_event``        at events: surrogate scores, the myopic forward selector, the reverse
+                        decision (myopic, or a new planner root);
+7. ``_handover``        the switching routine (domain rules, speed, warm-up, timeout);
+
+each returning a decision or passing on. Then, and only then, a slice of planning
+(``_plan_slice``), the bookkeeping and the decision record (``_finish``).
+
+``step`` never raises, by construction: every stage and every plug-in call runs inside one
+guard, every fault fails closed to the safety controller (the last rung of the ladder) with
+a reason code and is counted in exactly one place (:attr:`Arbiter.fault_counts`).
 """
 
 from __future__ import annotations
 
-import dataclasses
+import logging
 import math
+import numbers
+import time
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
 from types import TracebackType
 from typing import Any
 
+import numpy as np
+
+from .assembly import assemble
 from .checks import SafetyCheck
 from .clock import SYSTEM_CLOCK, Clock
-from .config import RtaConfig, load_config
-from .errors import ModelLoadError, ObservationError, RtaError
+from .config import LimitsConfig, RtaConfig, load_config
+from .errors import ObservationError
 from .events import EventDetector
-from .monitors import MonitorBank
+from .monitors import FaultClass, MonitorBank
 from .monitors.freshness import FreshnessMonitor
 from .planning import Planner
-from .records import RECORD_VERSION, RecordWriter
+from .records import RecordWriter, build_record
 from .reward import reward
 from .schema import FeatureSchema, av_schema
 from .strategies import STRATEGY_TABLE, StrategySpec
@@ -48,32 +63,86 @@ from .types import (
     State,
     SwitchKind,
     Verdict,
+    coerce_assessment,
 )
 
+log = logging.getLogger("rta_sdk")
 
 FRESHNESS = "freshness"  # the input-freshness verdict's name in the monitor state
+PLANNER_OVERRUN_FACTOR = 10.0  # a slice taking this many times its budget is a planner fault
 
 
-def build_surrogate(config: RtaConfig) -> Surrogate:
-    """The surrogate the config names (``surrogate.kind``)."""
-    k = len(config.controllers)
-    if config.surrogate.kind == "table":
-        from .surrogate.table import TableSurrogate
+@dataclass(slots=True)
+class _Step:
+    """What one step learns as it goes (internal)."""
 
-        return TableSurrogate.example(k)
-    from .surrogate.onnx import OnnxSurrogate
+    t0_ns: int
+    source: str = "step"
+    obs: Observation | None = None
+    verdicts: dict[str, Assessment] = field(default_factory=dict)
+    classes: dict[str, str] = field(default_factory=dict)
+    fresh: Assessment | None = None
+    state: State | None = None
+    events: tuple[EventKind, ...] = ()
+    decided_ns: int = 0
+    record: bool = False  # a record is due even without event, switch or fault
 
-    return OnnxSurrogate.load(
-        config.surrogate.models_dir or None,
-        model_set=config.surrogate.model_set,
-        controllers=[c.id for c in config.controllers],
-        roles=[c.role for c in config.controllers],
-        performance_scale=config.surrogate.performance_scale,
-    )
+
+class _TimeLine:
+    """The arbiter's time: non-decreasing, no absurd jumps, recoverable.
+
+    A ``t_s`` before the last accepted one, or more than ``max_jump_s`` after it, is
+    rejected. After ``reanchor_after`` consecutive rejected times that increase among
+    themselves, the time line is re-anchored at the latest (a clock reset, or one absurd
+    timestamp accepted earlier, cannot lock the arbiter out for good).
+    """
+
+    __slots__ = ("_cand_last", "_cand_n", "_lim", "last")
+
+    def __init__(self, limits: LimitsConfig) -> None:
+        self._lim = limits
+        self.last: float | None = None
+        self._cand_last: float | None = None
+        self._cand_n = 0
+
+    def accept(self, t: float) -> tuple[Reason | None, str]:
+        last = self.last
+        if last is None or last <= t <= last + self._lim.max_time_jump_s:
+            self.last = t
+            self._cand_n, self._cand_last = 0, None
+            return None, ""
+        if self._cand_last is not None and t > self._cand_last:
+            self._cand_n += 1
+        else:
+            self._cand_n = 1
+        self._cand_last = t
+        if self._cand_n >= self._lim.reanchor_after_steps:
+            self.last = t
+            self._cand_n, self._cand_last = 0, None
+            return Reason.TIME_REANCHORED, f"time line re-anchored at t_s {t:.6f} (was {last:.6f})"
+        if t < last:
+            return Reason.TIME_BACKWARDS, f"t_s {t:.6f} < last {last:.6f}"
+        return Reason.TIME_JUMP, (
+            f"t_s {t:.6f} is {t - last:.3f} s after the last {last:.6f} "
+            f"(limits.max_time_jump_s {self._lim.max_time_jump_s:g})"
+        )
+
+
+def _describe(exc: BaseException) -> str:
+    try:
+        return f"{type(exc).__name__}: {exc}"[:500]
+    except Exception:  # an exception whose __str__ raises
+        return type(exc).__name__
 
 
 class Arbiter:
-    """Runtime-assurance arbiter over an ordered ladder of controllers."""
+    """Runtime-assurance arbiter over an ordered ladder of controllers.
+
+    ``config`` (default: :func:`~rta_sdk.config.load_config`'s defaults) says what to build;
+    ``surrogate``, ``planner``, ``monitors`` and ``records`` replace the parts it would
+    build, ``checks`` are safety-verification protocols run at every step, ``clock`` is the
+    monotonic time source of budgets and latencies.
+    """
 
     def __init__(
         self,
@@ -87,94 +156,76 @@ class Arbiter:
         clock: Clock = SYSTEM_CLOCK,
         records: RecordWriter | None = None,
     ) -> None:
-        self.config = config if config is not None else load_config()
-        cfg = self.config
+        self.config = cfg = config if config is not None else load_config()
         self.schema = schema or av_schema()
         self.strategy: StrategySpec = STRATEGY_TABLE[cfg.strategy]
         self.controllers = tuple(
             ControllerSpec(c.id, Role(c.role), c.max_speed_mps) for c in cfg.controllers
         )
         self.safety = len(self.controllers) - 1
+        self._ids = tuple(c.id for c in self.controllers)
         self._clock = clock
-        self.model_error: str | None = None
-        self._surrogate: Surrogate | None = surrogate
-        if surrogate is None and self.strategy.fixed is None:
-            try:
-                self._surrogate = build_surrogate(cfg)
-            except (ModelLoadError, RtaError, OSError) as exc:
-                # Policy: no model, no performant driving. Every scored decision fails closed.
-                self.model_error = str(exc)
-        if self._surrogate is not None and self._surrogate.n_controllers != len(self.controllers):
-            self.model_error = (
-                f"surrogate scores {self._surrogate.n_controllers} controllers, "
-                f"the ladder has {len(self.controllers)}"
-            )
-            self._surrogate = None
-        self._planner = planner
-        if planner is None and self.strategy.reverse == "planner" and self._surrogate is not None:
-            from .planning.ds_planner import DynamicSimplexPlanner
-            from .planning.generative import ParametricGenerativeModels, load_generative
-
-            try:
-                gen = (
-                    load_generative(cfg.surrogate.models_dir or None, cfg.surrogate.model_set)
-                    if cfg.surrogate.kind == "onnx"
-                    else ParametricGenerativeModels()
-                )
-                self._planner = DynamicSimplexPlanner(
-                    cfg, self.schema, self._surrogate, generative=gen, clock=clock
-                )
-            except (ModelLoadError, RtaError, OSError) as exc:
-                # no planner: reverse decisions fail closed (stay on the safety side)
-                self.model_error = str(exc)
+        parts = assemble(
+            cfg,
+            self.schema,
+            surrogate=surrogate,
+            planner=planner,
+            monitors=monitors,
+            records=records,
+            clock=clock,
+        )
+        self._surrogate = parts.surrogate
+        self._planner = parts.planner
+        self._bank = parts.bank
+        self._records = parts.records
+        self._own_records = parts.owns_records
+        self.model_error = parts.model_error
         self._checks = tuple(checks)
-        self._bank = monitors
         self._freshness = FreshnessMonitor(cfg.monitors.inputs) if cfg.monitors.inputs else None
         self._events = EventDetector(cfg.events)
         rules = DomainRules(
             cfg.switching.forbid, enabled=self.strategy.domain_rules and cfg.switching.domain_rules
         )
-        ids = [c.id for c in self.controllers]
-        if self.strategy.fixed == "safety":
-            initial = self.safety
-        elif self.strategy.fixed == "performant":
-            initial = 0
-        elif cfg.switching.initial_controller:
-            initial = ids.index(cfg.switching.initial_controller)
-        else:
-            initial = 0
+        self._fixed_index: int | None = {"safety": self.safety, "performant": 0}.get(
+            self.strategy.fixed or ""
+        )
+        initial = self._fixed_index
+        if initial is None:
+            init_id = cfg.switching.initial_controller
+            initial = self._ids.index(init_id) if init_id else 0
         self._switching = SwitchingRoutine(cfg.switching, initial, rules)
-        self._records = records
-        self._own_records = False
-        if records is None and cfg.records.path:
-            self._records = RecordWriter(
-                cfg.records.path,
-                flush=cfg.records.flush,
-                flush_interval_ms=cfg.records.flush_interval_ms,
-                clock=clock,
-            )
-            self._own_records = True
+        self._time = _TimeLine(cfg.limits)
+        self._budget_ns = int(cfg.limits.plugin_call_ms * 1e6)
+        self._expected = tuple(cfg.monitors.expected) + (
+            self._bank.names if self._bank is not None else ()
+        )
         self._config_digest = cfg.digest()
         self.fault_counts: Counter[str] = Counter()
         self.reason_counts: Counter[str] = Counter()
         self.forward_switches = 0
         self.reverse_switches = 0
         self.steps = 0
-        self._last_t: float | None = None
         self._start_t: float | None = None
         self._known_monitors: tuple[str, ...] = ()
         self._planning = False
         self._last_scores: tuple[Scores, ...] = ()
         self._last_advice: PlannerAdvice | None = None
+        self._closed = False
+        self._warned: set[str] = set()
 
     # -- public -------------------------------------------------------------------------
     @property
     def active(self) -> str:
-        return self.controllers[self._switching.active].id
+        """The controller in charge."""
+        return self._ids[self._switching.active]
 
     @property
     def surrogate(self) -> Surrogate | None:
         return self._surrogate
+
+    @property
+    def planner(self) -> Planner | None:
+        return self._planner
 
     @property
     def switch_count(self) -> int:
@@ -185,54 +236,66 @@ class Arbiter:
     def planning(self) -> bool:
         return self._planning
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def step(
         self, observation: Observation | Mapping[str, Any], samples: Mapping[str, Any] | None = None
     ) -> Decision:
-        """Decide for one observation. Never raises; faults fail closed with a reason."""
-        t0 = self._clock.now_ns()
-        ctx: dict[str, Any] = {}
-        try:
-            decision = self._step(observation, samples, ctx)
-        except Exception as exc:  # policy: the hot path never raises
-            decision = self._force(
-                self._now_s(), Reason.INTERNAL_FAULT, f"{type(exc).__name__}: {exc}", (), ctx
-            )
-        latency_us = (self._clock.now_ns() - t0) / 1e3
+        """Decide for one observation. Never raises; faults fail closed with a reason.
+
+        ``samples`` feeds the in-process monitor bank (name -> sample, e.g. a camera frame).
+        """
+        ctx = _Step(self._now_ns())
+        decision = self._guarded(ctx, lambda: self._decide(ctx, observation, samples))
+        ctx.decided_ns = self._now_ns()
         if self._planning and not decision.fault:
-            decision = self._plan_slice(decision, ctx)
-        self.steps += 1
-        self.reason_counts[decision.reason.value] += 1
-        if decision.fault:
-            self.fault_counts[decision.reason.value] += 1
-        if decision.switched:
-            if decision.switch_kind is SwitchKind.FORWARD:
-                self.forward_switches += 1
-            else:
-                self.reverse_switches += 1
-        if self._records is not None and (
-            decision.events
-            or decision.switched
-            or decision.fault
-            or ctx.get("record")
-            or self.config.records.every_step
-        ):
-            self._write_record(decision, ctx, latency_us)
+            before = decision
+            decision = self._guarded(ctx, lambda: self._plan_slice(ctx, before))
+        self._finish(ctx, decision)
         return decision
 
     def think(self, budget_ms: float) -> PlannerAdvice | None:
-        """Give the planner idle time between steps (optional; step() also plans a slice)."""
+        """Give the planner idle time between steps (optional; step() also plans a slice).
+
+        Never raises. A reverse request it starts is recorded (``source = "think"``) and
+        shows in the next step's decision; a planner fault puts the safety controller in
+        charge from the next step on. Returns the planner's advice, or None when there is
+        nothing to plan (or ``budget_ms`` is not a positive number).
+        """
         if not self._planning or self._planner is None:
             return None
-        decision = Decision(self._now_s(), self.active, False, Reason.PLANNING)
-        self._plan_slice(decision, {}, budget_ms)
+        if isinstance(budget_ms, bool) or not isinstance(budget_ms, (int, float)):
+            self._warn_once("think-budget", "think(%r): budget_ms must be a number", budget_ms)
+            return None
+        if not (math.isfinite(budget_ms) and budget_ms > 0):
+            self._warn_once("think-budget", "think(%r): budget_ms must be > 0", budget_ms)
+            return None
+        ctx = _Step(self._now_ns(), source="think")
+        ctx.decided_ns = ctx.t0_ns
+        base = self._decision(self._now_s(), Reason.PLANNING)
+        decision = self._guarded(ctx, lambda: self._plan_slice(ctx, base, float(budget_ms)))
+        if decision.fault or decision.reason is not Reason.PLANNING:
+            self._finish(ctx, decision, count_step=False)
         return self._last_advice
 
     def close(self) -> None:
-        if self._records is not None:
+        """Flush and close the decision records. Idempotent; never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        rec = self._records
+        if rec is None:
+            return
+        try:
             if self._own_records:
-                self._records.close()
+                rec.close()
             else:
-                self._records.flush()
+                rec.flush()
+        except Exception as exc:  # never mask the caller's own exception in __exit__
+            log.warning("closing the decision records failed: %s", _describe(exc))
+            self.fault_counts["record-write-failed"] += 1
 
     def __enter__(self) -> Arbiter:
         return self
@@ -257,10 +320,321 @@ class Arbiter:
             "model_error": self.model_error,
         }
 
-    # -- internals ----------------------------------------------------------------------
-    def _now_s(self) -> float:
-        return self._last_t if self._last_t is not None else self._clock.now_ns() / 1e9
+    # -- the pipeline -------------------------------------------------------------------
+    def _decide(
+        self, ctx: _Step, raw: Observation | Mapping[str, Any], samples: Mapping[str, Any] | None
+    ) -> Decision:
+        return (
+            self._validate(ctx, raw)
+            or self._observe(ctx, samples)
+            or self._fixed(ctx)
+            or self._forced_forward(ctx)
+            or self._startup_hold(ctx)
+            or self._at_event(ctx)
+            or self._handover(ctx)
+        )
 
+    def _validate(self, ctx: _Step, raw: Observation | Mapping[str, Any]) -> Decision | None:
+        """Stage 1: one validation for typed observations and mappings, then the time line."""
+        try:
+            obs = raw.checked() if isinstance(raw, Observation) else Observation.from_mapping(raw)
+            problems = self.schema.problems(obs.features)
+            if problems:
+                raise ObservationError("observation.features: " + "; ".join(problems))
+            feats = {n: float(obs.features[n]) for n in self.schema.names}
+        except ObservationError as exc:
+            return self._force(ctx, Reason.INVALID_OBSERVATION, str(exc))
+        except Exception as exc:  # a hostile object: a property or __eq__ that raises, ...
+            return self._force(ctx, Reason.INVALID_OBSERVATION, _describe(exc))
+        reason, detail = self._time.accept(obs.t_s)
+        if reason is Reason.TIME_REANCHORED:
+            self._events.reset()
+            self._planning = False
+        if reason is not None:
+            return self._force(ctx, reason, detail)
+        ctx.obs = replace(obs, features=feats)
+        if self._start_t is None:
+            self._start_t = obs.t_s
+        return None
+
+    def _observe(self, ctx: _Step, samples: Mapping[str, Any] | None) -> Decision | None:
+        """Stage 2: verdicts (observation, bank, freshness, expected), state and events."""
+        obs = ctx.obs
+        assert obs is not None
+        t = obs.t_s
+        # stage 1 made every verdict a clean Assessment
+        verdicts = {k: v for k, v in obs.monitors.items() if isinstance(v, Assessment)}
+        if samples is not None and not isinstance(samples, Mapping):
+            return self._force(
+                ctx,
+                Reason.INVALID_OBSERVATION,
+                f"samples: expected a mapping, got {type(samples).__name__}",
+            )
+        if self._bank is not None:
+            res = self._bank.assess(samples, t)
+            verdicts.update(res.assessments)
+            ctx.classes = {k: c.value for k, c in res.fault_class.items()}
+        if self._freshness is not None:
+            # input freshness is part of the monitor state Psi: inputs going stale or becoming
+            # fresh again (a controller's commands coming back) is a MONITOR decision event
+            ctx.fresh = self._freshness.assess(obs.input_ages_ms, t)
+            verdicts[FRESHNESS] = ctx.fresh
+        for name in self._expected:
+            verdicts.setdefault(name, Assessment(Verdict.UNKNOWN, 0.0, "expected verdict missing"))
+        names = tuple(sorted(set(self._known_monitors) | set(verdicts)))
+        if len(names) > self.config.limits.max_monitor_names:
+            return self._force(
+                ctx,
+                Reason.INVALID_OBSERVATION,
+                f"observation.monitors: {len(names)} distinct monitor names, at most "
+                f"{self.config.limits.max_monitor_names} (limits.max_monitor_names)",
+            )
+        self._known_monitors = names
+        for n in names:  # seen before and now missing: no coverage is not coverage
+            verdicts.setdefault(n, Assessment(Verdict.UNKNOWN, 0.0, "monitor verdict missing"))
+        ctx.verdicts = verdicts
+        ctx.state = self._state(obs, verdicts, ctx.classes)
+        ctx.events = self._events.detect(ctx.state)
+        return None
+
+    def _fixed(self, ctx: _Step) -> Decision | None:
+        """Stage 3: the single-controller baselines ignore every alarm by design."""
+        idx = self._fixed_index
+        if idx is None:
+            return None
+        sw = self._switching
+        old = sw.active
+        # back on the fixed controller after a fail-closed step (invalid input, ...)
+        switched = sw.set_active(idx)
+        kind = None if not switched else (SwitchKind.REVERSE if idx < old else SwitchKind.FORWARD)
+        return self._decision(self._t(ctx), Reason.FIXED, ctx.events, switched=switched, kind=kind)
+
+    def _forced_forward(self, ctx: _Step) -> Decision | None:
+        """Stage 4: stale inputs, alarms and failed checks force the safety controller."""
+        t, events, verdicts = self._t(ctx), ctx.events, ctx.verdicts
+        if ctx.fresh is not None and ctx.fresh.verdict is Verdict.CRITICAL:
+            return self._force(ctx, Reason.STALE_INPUT, ctx.fresh.detail, events)
+        mcfg = self.config.monitors
+        unknown: str | None = None
+        for name in self._known_monitors:
+            if name == FRESHNESS:
+                continue  # stale safety-relevant inputs forced above; others only warn
+            level = verdicts[name].verdict
+            if level is Verdict.CRITICAL or (
+                level is Verdict.WARNING and mcfg.warning_forces_switch
+            ):
+                return self._force(
+                    ctx, Reason.CRITICAL_ALARM, f"monitor {name}: {level.name}", events
+                )
+            if level is Verdict.UNKNOWN and unknown is None:
+                unknown = name
+        if unknown is not None and mcfg.unknown_policy == "fail-closed":
+            detail = verdicts[unknown].detail
+            return self._force(
+                ctx, Reason.MONITOR_UNKNOWN, f"monitor {unknown}: UNKNOWN ({detail})", events
+            )
+        state = ctx.state
+        assert state is not None
+        for chk in self._checks:
+            name = "check"
+            try:
+                name = str(chk.name)
+                t0 = self._now_ns()
+                res = coerce_assessment(f"check {name}", chk.check(state, t))
+                took = self._now_ns() - t0
+            except Exception as exc:
+                return self._force(ctx, Reason.CHECK_FAULT, f"{name}: {_describe(exc)}", events)
+            if took > self._budget_ns:
+                return self._force(
+                    ctx, Reason.CHECK_FAULT, f"{name}: took {took / 1e6:.1f} ms", events
+                )
+            if res.verdict is Verdict.UNKNOWN:
+                return self._force(ctx, Reason.CHECK_FAULT, f"{name}: UNKNOWN", events)
+            if res.verdict is Verdict.CRITICAL:
+                return self._force(ctx, Reason.CHECK_FAILED, f"{name}: {res.detail}", events)
+        return None
+
+    def _startup_hold(self, ctx: _Step) -> Decision | None:
+        """Stage 5: no controller selection in the first ``switching.startup_hold_s``."""
+        t = self._t(ctx)
+        if self._start_t is not None and t - self._start_t < self.config.switching.startup_hold_s:
+            return self._decision(t, Reason.STARTUP_HOLD, ctx.events)
+        return None
+
+    def _at_event(self, ctx: _Step) -> Decision | None:
+        """Stage 6: at events, score; myopic forward selector; reverse decision."""
+        if not ctx.events:
+            return None
+        scored = self._score(ctx)
+        if isinstance(scored, Decision):
+            return scored
+        return self._select_forward(ctx, scored) or self._decide_reverse(ctx, scored)
+
+    def _select_forward(self, ctx: _Step, scored: tuple[Scores, ...]) -> Decision | None:
+        """The myopic forward selector: argmax of R over the current and safer rungs."""
+        sw = self._switching
+        if not self.strategy.forward or sw.active >= self.safety:
+            return None
+        w = self.config.reward
+        # one-step rewards (paper, section 2.2); a forward switch never pays switching cost
+        best = max(range(sw.active, self.safety + 1), key=lambda j: (reward(scored[j], w), -j))
+        if best <= sw.active:
+            return None
+        self._planning = False
+        executed = sw.forward(best)
+        return self._decision(
+            self._t(ctx),
+            Reason.MYOPIC_FORWARD,
+            ctx.events,
+            switched=executed,
+            kind=SwitchKind.FORWARD,
+            action=sw.forward_action(self.controllers[best].max_speed_mps),
+        )
+
+    def _decide_reverse(self, ctx: _Step, scored: tuple[Scores, ...]) -> Decision | None:
+        """While a safer rung drives: the myopic reverse switch, or a new planner root."""
+        sw = self._switching
+        if sw.active == 0 or self.strategy.reverse == "none":
+            return None
+        t, events = self._t(ctx), ctx.events
+        if self.strategy.reverse == "myopic":
+            w, omega = self.config.reward, sw.switches
+            best = max(
+                range(0, sw.active + 1),
+                key=lambda j: (reward(scored[j], w, reverse=j < sw.active, switches=omega), j),
+            )
+            if best < sw.active:
+                obs = ctx.obs
+                assert obs is not None
+                return self._decision(t, sw.request_reverse(best, t, obs.features), events)
+            sw.abort()
+            return self._decision(t, Reason.MYOPIC_KEEP, events)
+        if self._planner is None:
+            return self._force(ctx, Reason.PLANNER_FAULT, f"no planner: {self.model_error}", events)
+        state = ctx.state
+        assert state is not None
+        try:
+            self._planner.reset(state, tuple(range(0, sw.active + 1)))
+        except Exception as exc:
+            return self._force(ctx, Reason.PLANNER_FAULT, f"reset: {_describe(exc)}", events)
+        self._planning = True
+        self._last_advice = None
+        return self._decision(t, Reason.PLANNING, events)
+
+    def _handover(self, ctx: _Step) -> Decision:
+        """Stage 7: the switching routine; otherwise keep."""
+        obs = ctx.obs
+        assert obs is not None
+        t, events, sw = obs.t_s, ctx.events, self._switching
+        tick = sw.tick(t, obs.speed_mps, obs.features)
+        if tick is not None:
+            if tick.completed:
+                return self._decision(
+                    t, Reason.HANDOVER_DONE, events, switched=True, kind=SwitchKind.REVERSE
+                )
+            if tick.aborted:
+                ctx.record = True
+            return self._decision(t, tick.reason, events)
+        if self._planning:
+            return self._decision(t, Reason.PLANNING, events)
+        return self._decision(t, Reason.KEEP if events else Reason.NO_EVENT, events)
+
+    # -- plug-in calls --------------------------------------------------------------------
+    def _score(self, ctx: _Step) -> tuple[Scores, ...] | Decision:
+        """Surrogate scores for every rung, checked; any problem fails closed."""
+        events = ctx.events
+        if self._surrogate is None:
+            return self._force(
+                ctx, Reason.SURROGATE_FAULT, f"no surrogate: {self.model_error}", events
+            )
+        obs = ctx.obs
+        assert obs is not None
+        self._last_scores = ()
+        try:
+            t0 = self._now_ns()
+            raw = self._surrogate.score(obs.features)
+            took = self._now_ns() - t0
+            scored = self._checked_scores(raw)
+        except Exception as exc:
+            return self._force(ctx, Reason.SURROGATE_FAULT, _describe(exc), events)
+        if scored is None:
+            return self._force(ctx, Reason.SURROGATE_FAULT, "invalid scores", events)
+        if took > self._budget_ns:
+            return self._force(
+                ctx, Reason.SURROGATE_FAULT, f"score() took {took / 1e6:.1f} ms", events
+            )
+        self._last_scores = scored
+        if self.config.surrogate.out_of_domain == "fail-closed" and not all(
+            s.in_domain for s in scored
+        ):
+            return self._force(
+                ctx, Reason.OUT_OF_DOMAIN, "inputs outside the training support", events
+            )
+        return scored
+
+    def _checked_scores(self, raw: object) -> tuple[Scores, ...] | None:
+        """Clean copies of the surrogate's scores, or None when any is not valid.
+
+        Valid: one :class:`Scores` per rung, performance and collision real numbers in
+        [0, 1], ``in_domain`` a bool.
+        """
+        if not isinstance(raw, (tuple, list)) or len(raw) != len(self.controllers):
+            return None
+        out = []
+        for s in raw:
+            if not isinstance(s, Scores):
+                return None
+            p, c, d = s.performance, s.collision, s.in_domain
+            if not (_unit(p) and _unit(c) and isinstance(d, (bool, np.bool_))):
+                return None
+            out.append(Scores(float(p), float(c), bool(d)))
+        return tuple(out)
+
+    def _plan_slice(
+        self, ctx: _Step, decision: Decision, budget_ms: float | None = None
+    ) -> Decision:
+        """A slice of planning; a finished decision may start a handover in this step."""
+        planner = self._planner
+        if planner is None:
+            self._planning = False
+            return decision
+        budget = budget_ms if budget_ms is not None else self.config.planning.slice_ms
+        try:
+            t0 = self._now_ns()
+            advice = planner.think(budget)
+            took_ms = (self._now_ns() - t0) / 1e6
+        except Exception as exc:
+            return self._force(ctx, Reason.PLANNER_FAULT, f"think: {_describe(exc)}")
+        problem = _advice_problem(advice, self._switching.active)
+        if problem:
+            return self._force(ctx, Reason.PLANNER_FAULT, f"think: {problem}")
+        limit = max(PLANNER_OVERRUN_FACTOR * budget, self.config.limits.plugin_call_ms)
+        if took_ms > limit:
+            return self._force(
+                ctx, Reason.PLANNER_FAULT, f"think({budget:g} ms) took {took_ms:.1f} ms"
+            )
+        self._last_advice = advice
+        if not advice.done:
+            return replace(decision, planner=advice)
+        self._planning = False
+        ctx.record = True
+        sw = self._switching
+        target = advice.controller
+        if target is None or target >= sw.active:
+            sw.abort()
+            return replace(decision, planner=advice, reason=Reason.PLANNER_KEEP)
+        features = ctx.obs.features if ctx.obs is not None else {}
+        reason = sw.request_reverse(target, decision.t_s, features)
+        h = sw.handover
+        return replace(
+            decision,
+            planner=advice,
+            reason=reason,
+            shadow=None if h is None else self._ids[h.target],
+            control_action=sw.reverse_action() if h is not None else decision.control_action,
+        )
+
+    # -- decisions, state, bookkeeping ----------------------------------------------------
     def _decision(
         self,
         t: float,
@@ -274,15 +648,14 @@ class Arbiter:
     ) -> Decision:
         sw = self._switching
         h = sw.handover
-        active = self.controllers[sw.active].id
         return Decision(
             t_s=t,
-            controller=active,
+            controller=self._ids[sw.active],
             switched=switched,
             reason=reason,
             events=events,
             switch_kind=kind,
-            shadow=None if h is None else self.controllers[h.target].id,
+            shadow=None if h is None else self._ids[h.target],
             control_action=action
             if action is not None
             else (sw.reverse_action() if h is not None else None),
@@ -294,46 +667,71 @@ class Arbiter:
         )
 
     def _force(
-        self,
-        t: float,
-        reason: Reason,
-        detail: str,
-        events: tuple[EventKind, ...],
-        ctx: dict[str, Any],
+        self, ctx: _Step, reason: Reason, detail: str, events: tuple[EventKind, ...] = ()
     ) -> Decision:
-        """Fail closed / forced forward switch: the safety controller in charge now."""
+        """Fail closed / forced forward switch: the safety controller (last rung) in charge."""
         self._planning = False
-        executed = self._switching.forward(self.safety)
-        action = self._switching.forward_action(self.controllers[self.safety].max_speed_mps)
-        ctx["record"] = True
-        return self._decision(
-            t,
-            reason,
-            events,
-            switched=executed,
-            kind=SwitchKind.FORWARD if executed else None,
-            action=action if executed else None,
-            detail=detail,
-        )
+        ctx.record = True
+        t = self._t(ctx)
+        try:
+            sw = self._switching
+            executed = sw.forward(self.safety)
+            action = sw.forward_action(self.controllers[self.safety].max_speed_mps)
+            return self._decision(
+                t,
+                reason,
+                events,
+                switched=executed,
+                kind=SwitchKind.FORWARD if executed else None,
+                action=action if executed else None,
+                detail=detail,
+            )
+        except Exception as exc:  # last resort: nothing but the ladder's last rung
+            self._switching.active = self.safety
+            self._switching.handover = None
+            return Decision(
+                t,
+                self._ids[self.safety],
+                False,
+                reason,
+                events,
+                fault=True,
+                detail=f"{detail}; {_describe(exc)}",
+            )
 
-    def _state(self, obs: Observation, verdicts: Mapping[str, Assessment | Verdict]) -> State:
+    def _guarded(self, ctx: _Step, stage: Callable[[], Decision]) -> Decision:
+        try:
+            return stage()
+        except Exception as exc:  # policy: the hot path never raises
+            return self._force(ctx, Reason.INTERNAL_FAULT, _describe(exc))
+
+    def _state(
+        self, obs: Observation, verdicts: Mapping[str, Assessment], classes: Mapping[str, str]
+    ) -> State:
         f = obs.features
         sch = self.schema
         failures = [int(f[n]) for n in sch.failure]
-        for a in verdicts.values():
-            if (
-                isinstance(a, Assessment)
-                and a.component in sch.failure
-                and a.verdict is Verdict.CRITICAL
-            ):
-                failures[sch.failure.index(a.component)] = 1
-        psi = tuple(int(_level(verdicts.get(n))) for n in self._known_monitors)
+        bank_components = self._bank.components if self._bank is not None else {}
+        for name, a in verdicts.items():
+            if a.verdict is not Verdict.CRITICAL:
+                continue
+            if name in classes:
+                # an in-process monitor's fault is a failure (Phi) once it is permanent;
+                # until then it is an alarm in the monitor state (Psi) only
+                if classes[name] != FaultClass.PERMANENT.value:
+                    continue
+                component = bank_components.get(name, a.component)
+            else:
+                component = a.component
+            if component in sch.failure:
+                failures[sch.failure.index(component)] = 1
+        psi = tuple(int(verdicts[n].verdict) for n in self._known_monitors)
         return State(
             t_s=obs.t_s,
             speed_mps=obs.speed_mps,
-            structural=tuple(float(f[n]) for n in sch.structural),
-            temporal=tuple(float(f[n]) for n in sch.temporal),
-            traffic=float(f[sch.traffic]) if sch.traffic else 0.0,
+            structural=tuple(f[n] for n in sch.structural),
+            temporal=tuple(f[n] for n in sch.temporal),
+            traffic=f[sch.traffic] if sch.traffic else 0.0,
             controller=self._switching.active,
             failures=tuple(failures),
             monitors=psi,
@@ -342,297 +740,92 @@ class Arbiter:
             segment_remaining_m=obs.segment_remaining_m,
         )
 
-    def _step(
-        self,
-        observation: Observation | Mapping[str, Any],
-        samples: Mapping[str, Any] | None,
-        ctx: dict[str, Any],
-    ) -> Decision:
-        try:
-            obs = (
-                observation.checked()
-                if isinstance(observation, Observation)
-                else Observation.from_mapping(observation)
-            )
-            if not (math.isfinite(obs.t_s) and math.isfinite(obs.speed_mps)) or obs.speed_mps < 0:
-                raise ObservationError("observation: t_s and speed_mps must be finite, speed >= 0")
-            problems = self.schema.problems(obs.features)
-            if problems:
-                raise ObservationError("observation.features: " + "; ".join(problems))
-        except ObservationError as exc:
-            return self._force(self._now_s(), Reason.INVALID_OBSERVATION, str(exc), (), ctx)
-        if self._last_t is not None and obs.t_s < self._last_t:
-            return self._force(
-                self._last_t,
-                Reason.TIME_BACKWARDS,
-                f"t_s {obs.t_s:.6f} < last {self._last_t:.6f}",
-                (),
-                ctx,
-            )
-        t = obs.t_s
-        self._last_t = t
-        if self._start_t is None:
-            self._start_t = t
-        ctx["obs"] = obs
-
-        verdicts: dict[str, Assessment | Verdict] = {
-            k: v for k, v in obs.monitors.items() if not isinstance(v, str)
-        }
-        if self._bank is not None and samples:
-            verdicts.update(self._bank.assess(samples, t).assessments)
-        fresh: Assessment | None = None
-        if self._freshness is not None:
-            # input freshness is part of the monitor state Psi: inputs going stale or becoming
-            # fresh again (a controller's commands coming back) is a MONITOR decision event
-            fresh = self._freshness.assess(obs.input_ages_ms, t)
-            verdicts[FRESHNESS] = fresh
-        names = tuple(sorted(set(self._known_monitors) | set(verdicts)))
-        self._known_monitors = names
-        for n in names:
-            verdicts.setdefault(n, Assessment(Verdict.UNKNOWN, 0.0, "monitor verdict missing"))
-        ctx["verdicts"] = verdicts
-        state = self._state(obs, verdicts)
-        ctx["state"] = state
-        events = self._events.detect(state)
-
-        if self.strategy.fixed is not None:
-            return self._decision(t, Reason.FIXED, events)
-
-        # -- forced forward switch: staleness, alarms, checks ---------------------------
-        if fresh is not None and fresh.verdict is Verdict.CRITICAL:
-            return self._force(t, Reason.STALE_INPUT, fresh.detail, events, ctx)
-        mcfg = self.config.monitors
-        for name in names:
-            if name == FRESHNESS:
-                continue  # stale safety-relevant inputs forced above; others only warn
-            level = _level(verdicts[name])
-            if level is Verdict.CRITICAL or (
-                level is Verdict.WARNING and mcfg.warning_forces_switch
-            ):
-                return self._force(
-                    t, Reason.CRITICAL_ALARM, f"monitor {name}: {level.name}", events, ctx
-                )
-            if level is Verdict.UNKNOWN and mcfg.unknown_policy == "fail-closed":
-                return self._force(
-                    t, Reason.MONITOR_UNKNOWN, f"monitor {name}: UNKNOWN", events, ctx
-                )
-        for chk in self._checks:
-            try:
-                res = chk.check(state, t)
-                ok = isinstance(res, Assessment) and isinstance(res.verdict, Verdict)
-            except Exception as exc:
-                return self._force(t, Reason.CHECK_FAULT, f"check raised {exc!r}", events, ctx)
-            if not ok or res.verdict is Verdict.UNKNOWN:
-                return self._force(t, Reason.CHECK_FAULT, "check returned no verdict", events, ctx)
-            if res.verdict is Verdict.CRITICAL:
-                return self._force(t, Reason.CHECK_FAILED, f"{chk.name}: {res.detail}", events, ctx)
-
-        sw = self._switching
-        if t - self._start_t < self.config.switching.startup_hold_s:
-            return self._decision(t, Reason.STARTUP_HOLD, events)
-
-        features = obs.features
-        if events:
-            scored = self._score(features, events)
-            if isinstance(scored, Decision):
-                return scored
-            # one-step rewards (SPEC section 2); a forward switch never pays switching cost
-            w = self.config.reward
-            if self.strategy.forward and sw.active < self.safety:
-                best = max(
-                    range(sw.active, self.safety + 1),
-                    key=lambda j: (reward(scored[j], w), -j),
-                )
-                if best > sw.active:
-                    self._planning = False
-                    executed = sw.forward(best)
-                    return self._decision(
-                        t,
-                        Reason.MYOPIC_FORWARD,
-                        events,
-                        switched=executed,
-                        kind=SwitchKind.FORWARD,
-                        action=sw.forward_action(self.controllers[best].max_speed_mps),
-                    )
-            if sw.active > 0 and self.strategy.reverse == "myopic":
-                omega = sw.switches
-                best = max(
-                    range(0, sw.active + 1),
-                    key=lambda j: (
-                        reward(scored[j], w, reverse=j < sw.active, switches=omega),
-                        j,
-                    ),
-                )
-                if best < sw.active:
-                    reason = sw.request_reverse(best, t, features)
-                    return self._decision(t, reason, events)
-                sw.abort()
-                return self._decision(t, Reason.MYOPIC_KEEP, events)
-            if sw.active > 0 and self.strategy.reverse == "planner" and self._planner is not None:
-                try:
-                    self._planner.reset(state, tuple(range(0, sw.active + 1)))
-                except Exception as exc:
-                    self._planning = False
-                    ctx["record"] = True
-                    return self._decision(t, Reason.PLANNER_FAULT, events, detail=repr(exc))
-                self._planning = True
-                self._last_advice = None
-                return self._decision(t, Reason.PLANNING, events)
-            if sw.active > 0 and self.strategy.reverse == "planner":
-                ctx["record"] = True
-                return self._decision(t, Reason.PLANNER_FAULT, events, detail="no planner")
-
-        tick = sw.tick(t, obs.speed_mps, features)
-        if tick is not None:
-            if tick.completed:
-                return self._decision(
-                    t, Reason.HANDOVER_DONE, events, switched=True, kind=SwitchKind.REVERSE
-                )
-            if tick.aborted:
-                ctx["record"] = True
-            return self._decision(t, tick.reason, events)
-        if self._planning:
-            return self._decision(t, Reason.PLANNING, events)
-        return self._decision(t, Reason.KEEP if events else Reason.NO_EVENT, events)
-
-    def _score(
-        self, features: Mapping[str, float], ev: tuple[EventKind, ...]
-    ) -> tuple[Scores, ...] | Decision:
-        ctx: dict[str, Any] = {}
-        t = self._now_s()
-        if self._surrogate is None:
-            return self._force(
-                t, Reason.SURROGATE_FAULT, f"no surrogate: {self.model_error}", ev, ctx
-            )
-        try:
-            scored = self._surrogate.score(features)
-        except Exception as exc:
-            self._last_scores = ()
-            return self._force(t, Reason.SURROGATE_FAULT, f"{type(exc).__name__}: {exc}", ev, ctx)
-        if len(scored) != len(self.controllers) or not all(
-            isinstance(s, Scores)
-            and math.isfinite(s.performance)
-            and math.isfinite(s.collision)
-            and 0.0 <= s.collision <= 1.0
-            for s in scored
+    def _finish(self, ctx: _Step, decision: Decision, *, count_step: bool = True) -> None:
+        """Bookkeeping (the one place faults are counted) and the decision record."""
+        if count_step:
+            self.steps += 1
+        self.reason_counts[decision.reason.value] += 1
+        if decision.fault:
+            self.fault_counts[decision.reason.value] += 1
+        if decision.switched:
+            if decision.switch_kind is SwitchKind.FORWARD:
+                self.forward_switches += 1
+            else:
+                self.reverse_switches += 1
+        if self._records is None or not (
+            decision.events
+            or decision.switched
+            or decision.fault
+            or ctx.record
+            or self.config.records.every_step
         ):
-            self._last_scores = ()
-            return self._force(
-                t, Reason.SURROGATE_FAULT, "surrogate returned invalid scores", ev, ctx
-            )
-        self._last_scores = tuple(scored)
-        if self.config.surrogate.out_of_domain == "fail-closed" and not all(
-            s.in_domain for s in scored
-        ):
-            return self._force(
-                t, Reason.OUT_OF_DOMAIN, "inputs outside the training support", ev, ctx
-            )
-        return self._last_scores
-
-    def _plan_slice(
-        self, decision: Decision, ctx: dict[str, Any], budget_ms: float | None = None
-    ) -> Decision:
-        planner = self._planner
-        if planner is None:
-            self._planning = False
-            return decision
+            return
+        if self._closed:
+            self.fault_counts["use-after-close"] += 1
+            self._warn_once("closed", "step() after close(): decision records are not written")
+            return
         try:
-            advice = planner.think(
-                budget_ms if budget_ms is not None else self.config.planning.slice_ms
+            rec = build_record(
+                decision,
+                step=self.steps,
+                latency_us=(ctx.decided_ns - ctx.t0_ns) / 1e3,
+                observation=ctx.obs,
+                verdicts=ctx.verdicts,
+                fault_classes=ctx.classes,
+                controllers=self._ids,
+                config_sha256=self._config_digest,
+                model=self._model_digest(),
+                source=ctx.source,
             )
-        except Exception as exc:
-            self._planning = False
-            self.fault_counts[Reason.PLANNER_FAULT.value] += 1
-            ctx["record"] = True
-            return _replace(decision, reason=Reason.PLANNER_FAULT, fault=True, detail=repr(exc))
-        self._last_advice = advice
-        if not advice.done:
-            return _replace(decision, planner=advice)
-        self._planning = False
-        ctx["record"] = True
-        sw = self._switching
-        obs: Observation | None = ctx.get("obs")
-        target = advice.controller
-        if target is None or not 0 <= target <= sw.active:
-            sw.abort()
-            return _replace(decision, planner=advice, reason=Reason.PLANNER_KEEP)
-        if target == sw.active:
-            sw.abort()
-            return _replace(decision, planner=advice, reason=Reason.PLANNER_KEEP)
-        features = obs.features if obs is not None else {}
-        reason = sw.request_reverse(target, decision.t_s, features)
-        h = sw.handover
-        return _replace(
-            decision,
-            planner=advice,
-            reason=reason,
-            shadow=None if h is None else self.controllers[h.target].id,
-            control_action=sw.reverse_action() if h is not None else decision.control_action,
-        )
-
-    def _write_record(self, d: Decision, ctx: Mapping[str, Any], latency_us: float) -> None:
-        obs: Observation | None = ctx.get("obs")
-        verdicts: Mapping[str, Assessment | Verdict] = ctx.get("verdicts", {})
-        rec: dict[str, Any] = {
-            "v": RECORD_VERSION,
-            "t_s": d.t_s,
-            "step": self.steps,
-            "events": [e.value for e in d.events],
-            "controller": d.controller,
-            "forward": d.controller,
-            "shadow": d.shadow,
-            "switched": d.switched,
-            "switch_kind": d.switch_kind.value if d.switch_kind else None,
-            "reason": d.reason.value,
-            "fault": d.fault,
-            "detail": d.detail,
-            "switches": d.switches,
-            "latency_us": round(latency_us, 2),
-            "speed_mps": obs.speed_mps if obs else None,
-            "features": dict(obs.features) if obs else None,
-            "input_ages_ms": dict(obs.input_ages_ms) if obs else None,
-            "monitors": {k: _level(v).name for k, v in verdicts.items()},
-            "scores": [
-                {
-                    "controller": c.id,
-                    "performance": s.performance,
-                    "collision": s.collision,
-                    "in_domain": s.in_domain,
-                }
-                for c, s in zip(self.controllers, d.scores)
-            ],
-            "planner": None
-            if d.planner is None
-            else {
-                "controller": d.planner.controller,
-                "done": d.planner.done,
-                "iterations": d.planner.iterations,
-                "elapsed_ms": round(d.planner.elapsed_ms, 3),
-                "stopped": d.planner.stopped,
-                "q": list(d.planner.q_values),
-                "visits": list(d.planner.visits),
-            },
-            "control_action": None
-            if d.control_action is None
-            else {
-                "speed_cap_mps": d.control_action.speed_cap_mps,
-                "decel_request_mps2": d.control_action.decel_request_mps2,
-            },
-            "config_sha256": self._config_digest,
-            "model": getattr(self._surrogate, "digest", None),
-        }
-        try:
-            if self._records is not None:
-                self._records.write(rec)
-        except Exception:  # a full disk must not stop the arbiter; the loss is counted
+            self._records.write(rec)
+        except Exception as exc:  # a full disk must not stop the arbiter; the loss is counted
             self.fault_counts["record-write-failed"] += 1
+            self._warn_once("records", "a decision record could not be written: %s", exc)
+
+    def _model_digest(self) -> str | None:
+        try:
+            d = getattr(self._surrogate, "digest", None)
+            return d if isinstance(d, str) else None
+        except Exception:
+            return None
+
+    def _now_ns(self) -> int:
+        """The injected clock, or the system's when it raises or returns garbage."""
+        try:
+            t = self._clock.now_ns()
+            if isinstance(t, int) and not isinstance(t, bool):
+                return t
+        except Exception:
+            pass
+        self.fault_counts["clock-fault"] += 1
+        self._warn_once("clock", "the injected clock failed; using time.monotonic_ns()")
+        return time.monotonic_ns()
+
+    def _now_s(self) -> float:
+        last = self._time.last
+        return last if last is not None else self._now_ns() / 1e9
+
+    def _t(self, ctx: _Step) -> float:
+        return ctx.obs.t_s if ctx.obs is not None else self._now_s()
+
+    def _warn_once(self, key: str, msg: str, *args: object) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(msg, *args)
 
 
-def _level(v: Assessment | Verdict | None) -> Verdict:
-    if v is None:
-        return Verdict.UNKNOWN
-    return v.verdict if isinstance(v, Assessment) else v
+def _unit(x: object) -> bool:
+    """A real number in [0, 1] (not a bool)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and 0.0 <= float(x) <= 1.0
 
 
-def _replace(d: Decision, **changes: Any) -> Decision:
-    return dataclasses.replace(d, **changes)
+def _advice_problem(advice: object, active: int) -> str | None:
+    """Why ``advice`` is not a usable PlannerAdvice for candidates 0..active, or None."""
+    if not isinstance(advice, PlannerAdvice):
+        return f"returned {type(advice).__name__}, not PlannerAdvice"
+    c = advice.controller
+    if c is not None and (isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= active):
+        return f"advice.controller {c!r:.40} is not a candidate 0..{active}"
+    if not isinstance(advice.done, bool):
+        return f"advice.done {advice.done!r:.40} is not a bool"
+    return None

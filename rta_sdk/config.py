@@ -23,34 +23,14 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from .errors import ConfigError
 from .schema import FeatureSchema, av_schema
+from .strategies import STRATEGY_TABLE
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-STRATEGIES = (
-    "dynamic-simplex",
-    "simplex",
-    "greedy-simplex",
-    "performant-only",
-    "safety-only",
-    "d-myopic",
-    "nd-myopic",
-    "d-nonmyopic",
-    "nd-nonmyopic",
-)
-StrategyName = Literal[
-    "dynamic-simplex",
-    "simplex",
-    "greedy-simplex",
-    "performant-only",
-    "safety-only",
-    "d-myopic",
-    "nd-myopic",
-    "d-nonmyopic",
-    "nd-nonmyopic",
-]
+STRATEGIES = tuple(STRATEGY_TABLE)  # the names, in the table's order (strategies.py)
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,10 +110,26 @@ class InputConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class BankMonitorConfig:
+    """An in-process monitor, built by name from the built-in table or an entry point."""
+
+    name: str  # its verdict's name in the monitor state and the records
+    kind: str  # built-in (occlusion, blur, ood, kalman-speed, ...) or entry-point name
+    component: str = ""  # failure feature its permanent faults set in Phi; empty: none
+    max_age_ms: float | None = None  # its sample's maximum age; None: monitors.sample_max_age_ms
+    options: dict[str, Any] = field(default_factory=dict)  # keyword arguments of its factory
+
+
+@dataclass(frozen=True, slots=True)
 class MonitorsConfig:
     unknown_policy: Literal["fail-closed", "ignore"] = "fail-closed"
     warning_forces_switch: bool = False
     inputs: list[InputConfig] = field(default_factory=list)
+    # verdicts that must arrive with every observation; a missing one is UNKNOWN
+    expected: list[str] = field(default_factory=list)
+    bank: list[BankMonitorConfig] = field(default_factory=list)
+    sample_max_age_ms: float = 500.0  # a bank monitor with no newer sample is UNKNOWN
+    permanent_after_s: float = 5.0  # a bank fault persisting this long is permanent (Phi)
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +148,17 @@ class RecordsConfig:
     flush: Literal["every", "interval"] = "every"
     flush_interval_ms: float = 1000.0
     every_step: bool = False  # also record steps without event, switch or fault
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsConfig:
+    """Guard rails of the arbiter against hostile input and misbehaving plug-ins."""
+
+    plugin_call_ms: float = 100.0  # a monitor/check/surrogate call or a planner slice overrun
+    max_monitor_names: int = 64  # distinct monitor names tracked; more is an invalid input
+    max_time_jump_s: float = 60.0  # a forward jump of t_s larger than this is rejected
+    reanchor_after_steps: int = 20  # rejected-time steps, increasing among themselves, that
+    # re-anchor the time line (a clock reset or one absurd timestamp cannot lock it forever)
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,7 +188,7 @@ def _default_controllers() -> list[ControllerConfig]:
 
 @dataclass(frozen=True, slots=True)
 class RtaConfig:
-    strategy: StrategyName = "dynamic-simplex"
+    strategy: str = "dynamic-simplex"  # a name of rta_sdk.strategies.STRATEGY_TABLE
     controllers: list[ControllerConfig] = field(default_factory=_default_controllers)
     reward: RewardConfig = field(default_factory=RewardConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
@@ -190,6 +197,7 @@ class RtaConfig:
     monitors: MonitorsConfig = field(default_factory=MonitorsConfig)
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
     records: RecordsConfig = field(default_factory=RecordsConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
     route: list[RouteSegment] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -222,6 +230,8 @@ def _type_name(tp: Any) -> str:
 
 
 def _convert(tp: Any, value: Any, path: str, errors: list[str]) -> Any:
+    if tp is Any:
+        return value  # free-form (plug-in options): checked by the plug-in's factory
     origin = get_origin(tp)
     if origin is typing.Union or origin is types.UnionType:
         args = [a for a in get_args(tp) if a is not type(None)]
@@ -406,9 +416,7 @@ def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
         errs.append("planning.default_segment_m: must be > 0")
     if p.time_discount_tau_s is not None and p.time_discount_tau_s <= 0:
         errs.append("planning.time_discount_tau_s: must be > 0")
-    for i, inp in enumerate(cfg.monitors.inputs):
-        if inp.max_age_ms <= 0:
-            errs.append(f"monitors.inputs[{i}].max_age_ms: must be > 0")
+    errs.extend(_validate_monitors(cfg.monitors, schema))
     if cfg.records.flush_interval_ms <= 0:
         errs.append("records.flush_interval_ms: must be > 0")
     for i, seg in enumerate(cfg.route):
@@ -427,14 +435,101 @@ def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
     return errs
 
 
-def config_from_mapping(
-    data: Mapping[str, Any], schema: FeatureSchema | None = None
-) -> RtaConfig:
+def _validate_switching(s: SwitchingConfig, schema: FeatureSchema) -> list[str]:
+    errs: list[str] = []
+    for i, rule in enumerate(s.forbid):
+        if rule.feature not in schema:
+            continue  # reported with the allowed names by _validate
+        for value in rule.values:
+            prob = schema[rule.feature].problem(value)
+            if prob:
+                errs.append(f"switching.forbid[{i}].values: {prob} (the rule could never match)")
+    if s.forward_speed_cap_mps is not None and not s.forward_speed_cap_mps > 0:
+        errs.append("switching.forward_speed_cap_mps: must be > 0 (or left out)")
+    if s.handover_timeout_s < s.warmup_s:
+        errs.append(
+            f"switching.handover_timeout_s: {s.handover_timeout_s:g} is shorter than "
+            f"switching.warmup_s {s.warmup_s:g}; no handover could ever complete"
+        )
+    return errs
+
+
+def _validate_monitors(m: MonitorsConfig, schema: FeatureSchema) -> list[str]:
+    errs: list[str] = []
+    seen: set[str] = set()
+    for i, inp in enumerate(m.inputs):
+        if inp.max_age_ms <= 0:
+            errs.append(f"monitors.inputs[{i}].max_age_ms: must be > 0")
+        if inp.name in seen:
+            errs.append(f"monitors.inputs[{i}].name: duplicate input {inp.name!r}")
+        if not inp.name:
+            errs.append(f"monitors.inputs[{i}].name: must not be empty")
+        seen.add(inp.name)
+    names: set[str] = set()
+    for i, name in enumerate(m.expected):
+        if not name or name in names:
+            errs.append(f"monitors.expected[{i}]: empty or duplicate name {name!r}")
+        names.add(name)
+    for i, b in enumerate(m.bank):
+        if not b.name or b.name in names:
+            errs.append(f"monitors.bank[{i}].name: empty or duplicate name {b.name!r}")
+        names.add(b.name)
+        if b.component and b.component not in schema.failure:
+            errs.append(
+                f"monitors.bank[{i}].component: {b.component!r} is not a failure feature; "
+                f"allowed values: {list(schema.failure)}"
+            )
+        if b.max_age_ms is not None and not b.max_age_ms > 0:
+            errs.append(f"monitors.bank[{i}].max_age_ms: must be > 0")
+    if "freshness" in names:
+        errs.append("monitors: the name 'freshness' is reserved for the input-freshness verdict")
+    if not m.sample_max_age_ms > 0:
+        errs.append("monitors.sample_max_age_ms: must be > 0")
+    if m.permanent_after_s < 0:
+        errs.append("monitors.permanent_after_s: must be >= 0")
+    return errs
+
+
+MAX_BUDGET_MS = 60_000.0  # a planner budget or slice beyond a minute is a unit mistake
+
+
+def _validate_bounds(cfg: RtaConfig) -> list[str]:
+    """Rules that keep every step() bounded in time."""
+    errs: list[str] = []
+    p = cfg.planning
+    if p.budget_ms > MAX_BUDGET_MS:
+        errs.append(f"planning.budget_ms: {p.budget_ms:g} ms exceeds {MAX_BUDGET_MS:g} ms")
+    if p.slice_ms > p.budget_ms:
+        errs.append(
+            f"planning.slice_ms: {p.slice_ms:g} ms exceeds planning.budget_ms {p.budget_ms:g} ms"
+        )
+    lim = cfg.limits
+    if not 0 < lim.plugin_call_ms <= MAX_BUDGET_MS:
+        errs.append(f"limits.plugin_call_ms: must be in (0, {MAX_BUDGET_MS:g}]")
+    if lim.max_monitor_names < 1:
+        errs.append("limits.max_monitor_names: must be >= 1")
+    if not lim.max_time_jump_s > 0:
+        errs.append("limits.max_time_jump_s: must be > 0")
+    if lim.reanchor_after_steps < 1:
+        errs.append("limits.reanchor_after_steps: must be >= 1")
+    return errs
+
+
+def config_from_mapping(data: Mapping[str, Any], schema: FeatureSchema | None = None) -> RtaConfig:
     """Build and validate a config from a plain mapping (parsed TOML, JSON, code)."""
     errors: list[str] = []
     cfg = _build(RtaConfig, data, "", errors)
+    strategy = data.get("strategy", cfg.strategy) if isinstance(data, Mapping) else None
+    if isinstance(strategy, str) and strategy not in STRATEGY_TABLE:
+        # checked beside the build errors: every problem is reported at once
+        errors.append(
+            f"strategy: {strategy!r} is not allowed; allowed values: {list(STRATEGY_TABLE)}"
+        )
     if not errors:
-        errors.extend(_validate(cfg, schema or av_schema()))
+        sch = schema or av_schema()
+        errors.extend(_validate(cfg, sch))
+        errors.extend(_validate_switching(cfg.switching, sch))
+        errors.extend(_validate_bounds(cfg))
     if errors:
         raise ConfigError(errors)
     return cfg
@@ -483,7 +578,8 @@ def default_config_text() -> str:
     """The documented default config (``rta config default``)."""
     from importlib import resources
 
-    return resources.files("rta_sdk").joinpath("data/default.toml").read_text(encoding="utf-8")
+    text = resources.files("rta_sdk").joinpath("data/default.toml").read_text(encoding="utf-8")
+    return text.replace("{strategies}", ", ".join(STRATEGY_TABLE))
 
 
 def to_toml(data: Mapping[str, Any]) -> str:

@@ -9,6 +9,7 @@ default. It matches the columns of the Dynamic Simplex authors' CARLA data
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -41,9 +42,12 @@ class Feature:
         """Why ``value`` is not valid for this feature, or None."""
         if isinstance(value, bool) and self.kind is not FeatureKind.FAILURE:
             return f"{self.name}: expected a number, got a bool"
-        if not isinstance(value, (int, float)):
+        if not isinstance(value, numbers.Real):
             return f"{self.name}: expected a number, got {type(value).__name__}"
-        v = float(value)
+        try:
+            v = float(value)
+        except (OverflowError, ValueError, TypeError):
+            return f"{self.name}: not representable as a number"
         if not math.isfinite(v):
             return f"{self.name}: not a finite number ({v})"
         if v < self.low or v > self.high:
@@ -143,3 +147,25 @@ def av_schema() -> FeatureSchema:
             Feature("camera_right_failed", f, 0, 1, "flag", True),
         ]
     )
+
+
+def nominal_av_features(**changes: float) -> dict[str, float]:
+    """A complete, valid assignment of :func:`av_schema`: clear weather, no failures.
+
+    For examples and tests; ``changes`` override single features.
+    """
+    f = {
+        "road_type": 0.0,
+        "road_curvature": 0.0,
+        "traffic_signs": 0.0,
+        "traffic_density": 2.0,
+        "cloudiness": 10.0,
+        "precipitation": 10.0,
+        "precipitation_deposits": 10.0,
+        "sun_altitude": 45.0,
+        "camera_center_failed": 0.0,
+        "camera_left_failed": 0.0,
+        "camera_right_failed": 0.0,
+    }
+    f.update(changes)
+    return f

@@ -66,6 +66,14 @@ class SwitchingRoutine:
 
     def forward(self, target: int) -> bool:
         """Forward switch (or abort of a handover) at once. True when a switch was executed."""
+        return self.set_active(target)
+
+    def set_active(self, target: int) -> bool:
+        """Put ``target`` in charge at once, in either direction, aborting any handover.
+
+        For forward switches and for fixed-controller baselines returning to their controller
+        after a fault. True when the controller changed (counted in ``switches``).
+        """
         self.handover = None
         if target == self.active:
             return False

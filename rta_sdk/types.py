@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -68,6 +69,8 @@ class Reason(str, Enum):
     STALE_INPUT = "stale-input"
     INVALID_OBSERVATION = "invalid-observation"
     TIME_BACKWARDS = "time-backwards"
+    TIME_JUMP = "time-jump"
+    TIME_REANCHORED = "time-reanchored"
     SURROGATE_FAULT = "surrogate-fault"
     OUT_OF_DOMAIN = "out-of-domain"
     MONITOR_UNKNOWN = "monitor-unknown"
@@ -91,6 +94,8 @@ FAULT_REASONS = frozenset(
     {
         Reason.INVALID_OBSERVATION,
         Reason.TIME_BACKWARDS,
+        Reason.TIME_JUMP,
+        Reason.TIME_REANCHORED,
         Reason.SURROGATE_FAULT,
         Reason.OUT_OF_DOMAIN,
         Reason.MONITOR_UNKNOWN,
@@ -149,13 +154,132 @@ class State:
     segment_remaining_m: float | None = None
 
 
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+MAX_ENTRIES = 256  # most entries in one observation's monitors or input_ages_ms
+MAX_NAME_CHARS = 128  # longest monitor or input name
+
+
+def real(name: str, value: object) -> float:
+    """``value`` as a finite float (any real number type but bool), or ObservationError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ObservationError(f"{name}: expected a number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except (OverflowError, ValueError, TypeError) as exc:
+        raise ObservationError(f"{name}: not representable as a number ({exc})") from None
     if not math.isfinite(v):
         raise ObservationError(f"{name}: not a finite number ({v})")
     return v
+
+
+def _name(where: str, key: object) -> str:
+    if not isinstance(key, str) or not key or len(key) > MAX_NAME_CHARS:
+        shown = repr(key)[:40]
+        raise ObservationError(
+            f"{where}: names must be strings of 1-{MAX_NAME_CHARS} characters, got {shown}"
+        )
+    return key
+
+
+def _table(where: str, value: object) -> Mapping[Any, Any]:
+    if not isinstance(value, Mapping):
+        raise ObservationError(f"{where}: expected a mapping, got {type(value).__name__}")
+    if len(value) > MAX_ENTRIES:
+        raise ObservationError(f"{where}: {len(value)} entries, at most {MAX_ENTRIES}")
+    return value
+
+
+def coerce_verdict(name: str, value: object) -> Verdict:
+    """A :class:`Verdict` from a Verdict, its name (any case) or its integer value."""
+    if isinstance(value, Verdict):
+        return value
+    if isinstance(value, str):
+        try:
+            return Verdict[value.upper()]
+        except KeyError:
+            raise ObservationError(
+                f"{name}: unknown verdict {value[:40]!r}; allowed: {[v.name for v in Verdict]}"
+            ) from None
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        try:
+            return Verdict(int(value))
+        except (ValueError, OverflowError):
+            pass
+    raise ObservationError(
+        f"{name}: expected a Verdict, its name or its value "
+        f"{[int(v) for v in Verdict]}, got {type(value).__name__}"
+    )
+
+
+def coerce_assessment(name: str, value: object) -> Assessment:
+    """A clean :class:`Assessment` from an Assessment (fields checked) or a bare verdict.
+
+    Every field is read once and checked: verdict (coerced), finite margin, string detail,
+    ``None`` or string component. Anything else raises ObservationError, so a hostile or
+    broken object can never reach the arbiter's state.
+    """
+    if not isinstance(value, Assessment):
+        return Assessment(coerce_verdict(name, value))
+    raw_verdict, raw_margin = value.verdict, value.margin
+    detail, component = value.detail, value.component
+    verdict = coerce_verdict(f"{name}.verdict", raw_verdict)
+    margin = real(f"{name}.margin", raw_margin)
+    if not isinstance(detail, str):
+        raise ObservationError(f"{name}.detail: expected a string, got {type(detail).__name__}")
+    if component is not None and not isinstance(component, str):
+        raise ObservationError(
+            f"{name}.component: expected a feature name or None, got {type(component).__name__}"
+        )
+    if type(value) is Assessment and raw_verdict is verdict and type(raw_margin) is float:
+        return value
+    return Assessment(verdict, margin, str(detail), None if component is None else str(component))
+
+
+def _observation(
+    t_s: object,
+    speed_mps: object,
+    features: object,
+    monitors: object,
+    input_ages_ms: object,
+    segment: object,
+    segment_remaining_m: object,
+) -> Observation:
+    """The one validation of both input paths (typed objects and mappings).
+
+    Returns an observation that owns plain copies of everything: floats, str keys,
+    clean Assessments. Feature values are checked against the schema by the arbiter.
+    """
+    t = real("observation.t_s", t_s)
+    v = real("observation.speed_mps", speed_mps)
+    if v < 0:
+        raise ObservationError(f"observation.speed_mps: must be >= 0, got {v:g}")
+    feats = {
+        _name("observation.features", k): x
+        for k, x in _table("observation.features", features).items()
+    }
+    mons = {
+        _name("observation.monitors", k): coerce_assessment(f"observation.monitors.{k}", x)
+        for k, x in _table("observation.monitors", monitors).items()
+    }
+    ages: dict[str, float] = {}
+    for k, x in _table("observation.input_ages_ms", input_ages_ms).items():
+        key = _name("observation.input_ages_ms", k)
+        age = real(f"observation.input_ages_ms.{key}", x)
+        if age < 0:
+            raise ObservationError(f"observation.input_ages_ms.{key}: must be >= 0, got {age:g}")
+        ages[key] = age
+    seg: int | None = None
+    if segment is not None:
+        if isinstance(segment, bool) or not isinstance(segment, numbers.Integral) or segment < 0:
+            raise ObservationError(
+                f"observation.segment: expected a non-negative integer, got {segment!r:.40}"
+            )
+        seg = int(segment)
+    rem: float | None = None
+    if segment_remaining_m is not None:
+        rem = real("observation.segment_remaining_m", segment_remaining_m)
+        if rem < 0:
+            raise ObservationError(f"observation.segment_remaining_m: must be >= 0, got {rem:g}")
+    return Observation(t, v, feats, mons, ages, seg, rem)
 
 
 _OBS_KEYS = (
@@ -173,9 +297,11 @@ _OBS_KEYS = (
 class Observation:
     """What the vehicle reports at one control step.
 
-    ``features`` maps schema feature names to values; ``monitors`` carries verdicts
-    computed outside the arbiter (in-process monitors go through the monitor bank);
-    ``input_ages_ms`` the age of each input channel at ``t_s``.
+    ``t_s`` [s] on the system's monotonic time line; ``speed_mps`` [m/s] >= 0; ``features``
+    maps schema feature names to values; ``monitors`` carries verdicts computed outside the
+    arbiter (an :class:`Assessment`, a :class:`Verdict`, a verdict name or value);
+    ``input_ages_ms`` the age [ms] of each input channel at ``t_s``; ``segment`` the index
+    of the route segment and ``segment_remaining_m`` [m] the distance left in it.
     """
 
     t_s: float
@@ -187,19 +313,15 @@ class Observation:
     segment_remaining_m: float | None = None
 
     def checked(self) -> Observation:
-        """This observation with verdict names turned into verdicts and numbers checked."""
-        _finite("observation.t_s", self.t_s)
-        _finite("observation.speed_mps", self.speed_mps)
-        if not isinstance(self.monitors, Mapping) or not isinstance(self.features, Mapping):
-            raise ObservationError("observation: features and monitors must be mappings")
-        if all(isinstance(v, (Verdict, Assessment)) for v in self.monitors.values()):
-            return self
-        mons = {str(k): _verdict(f"observation.monitors.{k}", v) for k, v in self.monitors.items()}
-        return Observation(
+        """A validated copy: numbers checked, verdicts as clean Assessments, plain dicts.
+
+        Raises :class:`ObservationError` naming the field. The arbiter calls this itself.
+        """
+        return _observation(
             self.t_s,
             self.speed_mps,
             self.features,
-            mons,
+            self.monitors,
             self.input_ages_ms,
             self.segment,
             self.segment_remaining_m,
@@ -210,54 +332,21 @@ class Observation:
         """Build from a plain mapping (JSON, bus decode). Raises :class:`ObservationError`."""
         if not isinstance(data, Mapping):
             raise ObservationError(f"observation: expected a mapping, got {type(data).__name__}")
-        extra = sorted(set(data) - set(_OBS_KEYS))
+        extra = sorted(str(k)[:40] for k in set(data) - set(_OBS_KEYS))
         if extra:
             raise ObservationError(f"observation: unknown keys {extra}; allowed: {list(_OBS_KEYS)}")
         for key in ("t_s", "speed_mps", "features"):
             if key not in data:
                 raise ObservationError(f"observation.{key}: missing")
-        feats = data["features"]
-        if not isinstance(feats, Mapping):
-            raise ObservationError("observation.features: expected a mapping")
-        mons_raw = data.get("monitors", {})
-        if not isinstance(mons_raw, Mapping):
-            raise ObservationError("observation.monitors: expected a mapping")
-        mons: dict[str, Verdict | Assessment] = {}
-        for k, v in mons_raw.items():
-            mons[str(k)] = _verdict(f"observation.monitors.{k}", v)
-        ages_raw = data.get("input_ages_ms", {})
-        if not isinstance(ages_raw, Mapping):
-            raise ObservationError("observation.input_ages_ms: expected a mapping")
-        seg = data.get("segment")
-        if seg is not None and (isinstance(seg, bool) or not isinstance(seg, int) or seg < 0):
-            raise ObservationError("observation.segment: expected a non-negative integer")
-        rem = data.get("segment_remaining_m")
-        return Observation(
-            t_s=_finite("observation.t_s", data["t_s"]),
-            speed_mps=_finite("observation.speed_mps", data["speed_mps"]),
-            features={str(k): v for k, v in feats.items()},
-            monitors=mons,
-            input_ages_ms={
-                str(k): _finite(f"observation.input_ages_ms.{k}", v) for k, v in ages_raw.items()
-            },
-            segment=seg,
-            segment_remaining_m=None
-            if rem is None
-            else _finite("observation.segment_remaining_m", rem),
+        return _observation(
+            data["t_s"],
+            data["speed_mps"],
+            data["features"],
+            data.get("monitors", {}),
+            data.get("input_ages_ms", {}),
+            data.get("segment"),
+            data.get("segment_remaining_m"),
         )
-
-
-def _verdict(name: str, value: object) -> Verdict | Assessment:
-    if isinstance(value, (Verdict, Assessment)):
-        return value
-    if isinstance(value, str):
-        try:
-            return Verdict[value.upper()]
-        except KeyError:
-            raise ObservationError(
-                f"{name}: unknown verdict {value!r}; allowed: {[v.name for v in Verdict]}"
-            ) from None
-    raise ObservationError(f"{name}: expected a verdict name, got {type(value).__name__}")
 
 
 @dataclass(frozen=True, slots=True)

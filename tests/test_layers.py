@@ -31,6 +31,7 @@ LAYERS: list[list[str]] = [
         "rta_sdk.switching",
     ],
     ["rta_sdk.planning"],
+    ["rta_sdk.assembly"],
     ["rta_sdk.arbiter"],
     ["rta_sdk"],  # the package's public API (__init__)
     ["rta_sdk.training", "rta_sdk.demo"],

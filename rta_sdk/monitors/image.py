@@ -20,11 +20,15 @@ import numpy as np
 
 from ..types import Assessment, Verdict
 
+MAX_FRAME_PIXELS = 4096 * 4096  # larger frames are refused (a monitor must stay bounded)
+
 
 def _as_rgb(frame: Any) -> np.ndarray:
     a = np.asarray(frame)
     if a.ndim != 3 or a.shape[2] < 3 or a.shape[0] < 8 or a.shape[1] < 8:
         raise ValueError(f"expected an H x W x 3 image, got shape {a.shape}")
+    if a.shape[0] * a.shape[1] > MAX_FRAME_PIXELS:
+        raise ValueError(f"image of {a.shape[0]} x {a.shape[1]} exceeds {MAX_FRAME_PIXELS} pixels")
     if a.dtype != np.uint8:
         if not np.isfinite(a).all():
             raise ValueError("image has non-finite values")
@@ -83,6 +87,13 @@ class OcclusionMonitor:
         self.cfg = cfg or OcclusionConfig()
         self.component = component
 
+    @classmethod
+    def from_options(cls, component: str | None = None, **options: Any) -> OcclusionMonitor:
+        """From config options: the fields of :class:`OcclusionConfig`, or ``as_coded``."""
+        if options.pop("as_coded", False):
+            return cls.as_coded(component)
+        return cls(OcclusionConfig(**options), component)
+
     @staticmethod
     def as_coded(component: str | None = None) -> OcclusionMonitor:
         """The authors' code: all channels <= 15, no blob step, occluded above 25 %."""
@@ -133,6 +144,10 @@ class BlurMonitor:
         self.component = component
         self.warning_factor = warning_factor
 
+    @classmethod
+    def from_options(cls, component: str | None = None, **options: Any) -> BlurMonitor:
+        return cls(component=component, **options)
+
     def reset(self) -> None:
         return None
 
@@ -152,6 +167,14 @@ def load_image(path: str) -> np.ndarray:
     """Read an image file as H x W x 3 uint8 (Pillow, which comes with the ``plot`` extra)."""
     from ..errors import require
 
-    pil = require("PIL.Image", "plot")
-    with pil.open(path) as im:  # type: ignore[attr-defined]
-        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    pil: Any = require("PIL.Image", "plot")
+    # refuse decompression bombs before decoding (Pillow raises past twice this limit and
+    # only warns below it); a refused file is a ValueError like any unreadable image
+    pil.MAX_IMAGE_PIXELS = MAX_FRAME_PIXELS
+    try:
+        with pil.open(path) as im:
+            if im.width * im.height > MAX_FRAME_PIXELS:
+                raise ValueError(f"image of {im.width} x {im.height} exceeds {MAX_FRAME_PIXELS} px")
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except pil.DecompressionBombError as exc:
+        raise ValueError(f"refused as a decompression bomb ({exc})") from None

@@ -28,6 +28,7 @@ import numpy as np
 from ..artifacts import ModelSet
 from ..errors import ModelLoadError
 from ..types import Assessment, Verdict
+from .image import MAX_FRAME_PIXELS
 
 _EPS_GRID = np.linspace(0.0005, 0.9995, 1000)  # midpoint rule for the SMM integral
 
@@ -75,6 +76,8 @@ def preprocess(frame: Any, shape: tuple[int, int]) -> np.ndarray:
     a = np.asarray(frame)
     if a.ndim != 3 or a.shape[2] < 3:
         raise ValueError(f"expected an H x W x 3 image, got shape {a.shape}")
+    if a.shape[0] * a.shape[1] > MAX_FRAME_PIXELS:
+        raise ValueError(f"image of {a.shape[0]} x {a.shape[1]} exceeds {MAX_FRAME_PIXELS} pixels")
     h, w = shape
     fy, fx = a.shape[0] // h, a.shape[1] // w
     if fy < 1 or fx < 1:
@@ -115,6 +118,17 @@ class OodDetector:
         self._rng = np.random.default_rng(self.cfg.seed)
         self._s = 0.0
         self.digest = str(spec["sha256"])
+
+    @classmethod
+    def from_options(
+        cls,
+        component: str | None = None,
+        models_dir: str | None = None,
+        model_set: str = "",
+        **options: Any,
+    ) -> OodDetector:
+        """From config options: a models folder or shipped set, and :class:`OodConfig` fields."""
+        return cls(models_dir, OodConfig(**options), component, model_set)
 
     def reset(self) -> None:
         self._s = 0.0

@@ -143,7 +143,7 @@ def run(
         config_from_mapping({
                 "strategy": CONFIGS[config],
                 "reward": {"a1": a1, "a2": 1.0, "a3": a3},
-                "planning": {"max_iterations": iterations, "budget_ms": 1e9, "slice_ms": 1e9},
+                "planning": {"max_iterations": iterations, "budget_ms": 6e4, "slice_ms": 6e4},
             }
         ),
         route=route,
