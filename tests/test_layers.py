@@ -127,8 +127,10 @@ def test_imports_point_down(path: Path) -> None:
         if group == my_group:
             continue
         if level > my_level or (level == my_level and group != my_group):
-            bad.append(f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
-                       f"({group}, layer {level})")
+            bad.append(
+                f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
+                f"({group}, layer {level})"
+            )
     assert not bad, "\n".join(bad)
 
 

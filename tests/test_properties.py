@@ -142,7 +142,7 @@ def test_step_never_raises(bad) -> None:
         assert d.controller == "safety" and d.reason in (
             Reason.INVALID_OBSERVATION,
             Reason.TIME_BACKWARDS,
-            Reason.INTERNAL_FAULT,
+            Reason.TIME_JUMP,
         )
     else:
         # only a fully valid observation can pass

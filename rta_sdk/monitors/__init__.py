@@ -187,7 +187,10 @@ def load_monitor_factory(name: str) -> Callable[..., Monitor]:
 def build_monitor(kind: str, options: Mapping[str, Any], where: str = "monitors") -> Monitor:
     """A monitor by kind: ``factory.from_options(**options)`` when the class has it (the
     built-ins), else ``factory(**options)``. Problems raise ConfigError naming ``where``."""
-    factory = load_monitor_factory(kind)
+    try:
+        factory = load_monitor_factory(kind)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.kind: {exc}") from None
     make = getattr(factory, "from_options", factory)
     try:
         mon = make(**dict(options))
