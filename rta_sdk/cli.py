@@ -75,7 +75,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                     "detail": a.detail,
                 }
             )
-        except (OSError, ValueError) as exc:
+        except Exception as exc:  # one bad file (unreadable, a decompression bomb) is reported
             rows.append(
                 {
                     "image": path,

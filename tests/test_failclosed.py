@@ -21,6 +21,7 @@ from helpers import NOMINAL, obs
 from rta_sdk import Arbiter, Assessment, Observation, PlannerAdvice
 from rta_sdk.config import config_from_mapping
 from rta_sdk.monitors import MonitorBank
+from rta_sdk.monitors.image import OcclusionMonitor
 from rta_sdk.records import RecordWriter, read_records
 from rta_sdk.testing import FakeClock
 from rta_sdk.types import Reason, Scores, Verdict
@@ -330,7 +331,6 @@ def test_bank_from_config_by_name_and_fault_class_sets_phi_only_when_permanent()
     dark = np.zeros((32, 32, 3), np.uint8)
     d = a.step(typed(0.0), samples={"occ": dark})
     assert d.reason is Reason.CRITICAL_ALARM
-    st = a._observe  # noqa: F841 - the state is checked through the planner's view below
     phi = []
     for i in range(1, 13):
         a.step(typed(0.1 * i), samples={"occ": dark})
@@ -670,3 +670,115 @@ def test_step_after_close_is_counted_and_logged(caplog, tmp_path: Path) -> None:
 def test_a_valid_obs_helper_still_works() -> None:
     a = Arbiter(cfg(strategy="simplex"), clock=FakeClock())
     assert a.step(obs(0.0)).controller == "performant"
+
+
+# -- switching boundaries -------------------------------------------------------------------
+def _requested(handover_speed: float = 6.0, timeout: float = 30.0) -> Arbiter:
+    c = cfg(
+        strategy="greedy-simplex",
+        switching={
+            "warmup_s": 0.5,
+            "handover_speed_mps": handover_speed,
+            "handover_timeout_s": timeout,
+        },
+    )
+    a = Arbiter(c, clock=FakeClock())
+    a.step(typed(0.0))
+    a.step(typed(0.1, features={**NOMINAL, "camera_center_failed": 1.0}))
+    d = a.step(typed(0.2, speed_mps=9.0))  # repair: myopic reverse requested
+    assert d.reason is Reason.REVERSE_REQUESTED
+    return a
+
+
+def test_handover_completes_at_exactly_the_handover_speed() -> None:
+    a = _requested()
+    assert a.step(typed(0.8, speed_mps=6.0001)).reason is Reason.HANDOVER_SPEED
+    d = a.step(typed(0.9, speed_mps=6.0))
+    assert d.reason is Reason.HANDOVER_DONE and d.controller == "performant"
+
+
+def test_handover_timeout_fires() -> None:
+    a = _requested(timeout=2.0)
+    assert a.step(typed(1.0, speed_mps=9.0)).reason is Reason.HANDOVER_SPEED
+    d = a.step(typed(2.3, speed_mps=9.0))
+    assert d.reason is Reason.HANDOVER_TIMEOUT and d.controller == "safety" and d.shadow is None
+
+
+# -- configuration and the command line ---------------------------------------------------------
+@pytest.mark.parametrize(
+    "over, key",
+    [
+        ({"switching": {"forward_speed_cap_mps": -3.0}}, "switching.forward_speed_cap_mps"),
+        ({"planning": {"slice_ms": 30.0, "budget_ms": 20.0}}, "planning.slice_ms"),
+        ({"planning": {"budget_ms": 1e12, "slice_ms": 1.0}}, "planning.budget_ms"),
+        ({"monitors": {"inputs": [{"name": "s", "max_age_ms": 1.0}] * 2}}, "monitors.inputs[1]"),
+        (
+            {"switching": {"forbid": [{"feature": "traffic_signs", "values": [7.0]}]}},
+            "switching.forbid[0].values",
+        ),
+        (
+            {"switching": {"handover_timeout_s": 0.5, "warmup_s": 1.0}},
+            "switching.handover_timeout_s",
+        ),
+        ({"monitors": {"bank": [{"name": "freshness", "kind": "blur"}]}}, "reserved"),
+        (
+            {"monitors": {"bank": [{"name": "b", "kind": "blur", "component": "x"}]}},
+            "monitors.bank[0].component",
+        ),
+        ({"limits": {"reanchor_after_steps": 0}}, "limits.reanchor_after_steps"),
+        ({"strategy": "fancy"}, "strategy"),
+    ],
+)
+def test_config_rules_name_the_key(over: dict, key: str) -> None:
+    from rta_sdk.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        config_from_mapping(over)
+    assert any(p.startswith(key) or key in p for p in info.value.problems), info.value.problems
+
+
+def test_config_check_reports_non_utf8_and_deep_toml_without_traceback(tmp_path, capsys) -> None:
+    from rta_sdk.cli import main
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('strategy = "caf\xe9"\n'.encode("latin-1"))
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    for p, what in ((bad, "not UTF-8"), (deep, "not valid TOML")):
+        assert main(["config", "check", str(p)]) == 2
+        err = capsys.readouterr().err
+        assert what in err and "Traceback" not in err
+
+
+def test_load_config_reads_any_file_name(tmp_path: Path) -> None:
+    from rta_sdk import load_config
+
+    p = tmp_path / "rta.conf"
+    p.write_text('strategy = "simplex"\n')
+    assert load_config(p).strategy == "simplex" and load_config(str(p)).strategy == "simplex"
+    with pytest.warns(DeprecationWarning):
+        assert load_config({"strategy": "simplex"}).strategy == "simplex"  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+def test_monitor_cli_survives_a_decompression_bomb(tmp_path: Path, capsys) -> None:
+    pil = pytest.importorskip("PIL.Image")
+    from rta_sdk.cli import main
+
+    bomb = tmp_path / "bomb.png"
+    pil.new("1", (15000, 15000)).save(bomb)  # 225 Mpx that compress to a few kB
+    good = tmp_path / "good.png"
+    rng = np.random.default_rng(0)
+    pil.fromarray(rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)).save(good)
+    assert main(["monitor", "occlusion", str(bomb), str(good), "--json"]) == 2
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["verdict"] == "UNKNOWN" and "exceeds" in rows[0]["detail"]
+    assert rows[1]["verdict"] == "OK"
+
+
+def test_frames_have_a_size_cap_inside_step() -> None:
+    bank = MonitorBank({"occ": OcclusionMonitor()})
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), monitors=bank)
+    huge = np.broadcast_to(np.uint8(128), (5000, 5000, 3))  # no memory behind it
+    d = a.step(typed(0.0), samples={"occ": huge})
+    assert d.reason is Reason.MONITOR_UNKNOWN and "exceeds" in d.detail
