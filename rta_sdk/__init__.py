@@ -1,16 +1,17 @@
 """rta-sdk: runtime assurance with the Dynamic Simplex strategy (Luo et al., ICCPS 2023).
 
-Embedding::
+Embedding (README.md has a runnable example)::
 
     from rta_sdk import Arbiter, load_config
-    arbiter = Arbiter(load_config("rta.toml"))
-    decision = arbiter.step(observation)
+    arbiter = Arbiter(load_config("rta.toml"))   # rta config default > rta.toml
+    decision = arbiter.step(observation)         # never raises: faults fail closed
     forward_commands_of(decision.controller)
 """
 
 from ._version import __version__
 from .arbiter import Arbiter
-from .config import RtaConfig, load_config
+from .clock import ManualClock
+from .config import RtaConfig, config_from_mapping, config_from_toml, load_config
 from .errors import (
     ConfigError,
     MissingExtraError,
@@ -20,7 +21,7 @@ from .errors import (
     PlannerError,
     RtaError,
 )
-from .schema import Feature, FeatureKind, FeatureSchema, av_schema
+from .schema import Feature, FeatureKind, FeatureSchema, av_schema, nominal_av_features
 from .types import (
     Assessment,
     ControlAction,
@@ -45,6 +46,7 @@ __all__ = [
     "Feature",
     "FeatureKind",
     "FeatureSchema",
+    "ManualClock",
     "MissingExtraError",
     "ModelInputError",
     "ModelLoadError",
@@ -61,5 +63,8 @@ __all__ = [
     "Verdict",
     "__version__",
     "av_schema",
+    "config_from_mapping",
+    "config_from_toml",
     "load_config",
+    "nominal_av_features",
 ]

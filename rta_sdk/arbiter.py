@@ -595,9 +595,7 @@ class Arbiter:
     ) -> Decision:
         """A slice of planning; a finished decision may start a handover in this step."""
         planner = self._planner
-        if planner is None:
-            self._planning = False
-            return decision
+        assert planner is not None  # planning is only ever started with a planner
         budget = budget_ms if budget_ms is not None else self.config.planning.slice_ms
         try:
             t0 = self._now_ns()

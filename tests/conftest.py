@@ -9,6 +9,8 @@ from hypothesis import HealthCheck, settings
 
 # HYPOTHESIS_PROFILE=ci (set by .ci/run) or nightly; the default is a quick local run
 settings.register_profile("dev", max_examples=100, deadline=None)
+# mutation testing runs the suite once per mutant: few examples, the same generators
+settings.register_profile("mutation", max_examples=10, deadline=None, derandomize=True)
 settings.register_profile(
     "ci", max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )

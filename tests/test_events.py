@@ -57,3 +57,17 @@ def test_traffic_hysteresis() -> None:
     assert d.detect(st(traffic=2.7)) == ()
     assert d.detect(st(traffic=2.3)) == ()
     assert d.detect(st(traffic=3.2)) == (EventKind.TRAFFIC,)
+
+
+def test_reset_makes_the_next_state_a_start_event_and_traffic_level_is_exposed() -> None:
+    from rta_sdk.config import EventsConfig
+    from rta_sdk.events import EventDetector
+    from rta_sdk.types import EventKind, State
+
+    det = EventDetector(EventsConfig())
+    assert det.traffic_level is None
+    s = State(0.0, 1.0, (0.0,), (10.0,), 6.0, 0, (0,), (), 0)
+    assert det.detect(s) == (EventKind.START,) and det.traffic_level == 2
+    assert det.detect(s) == ()
+    det.reset()
+    assert det.traffic_level is None and det.detect(s) == (EventKind.START,)

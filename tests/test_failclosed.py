@@ -6,12 +6,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -583,74 +577,6 @@ def test_performant_only_returns_to_its_controller_after_an_invalid_observation(
     d = a.step(typed(0.2))
     assert d.controller == "performant" and d.switched and d.reason is Reason.FIXED
     assert a.switch_count == a.forward_switches + a.reverse_switches == 2
-
-
-# -- records --------------------------------------------------------------------------------
-@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
-def test_full_disk_never_raises_from_close_and_does_not_mask_the_callers_error() -> None:
-    c = config_from_mapping({"surrogate": {"kind": "table"}, "records": {"path": "/dev/full"}})
-    with pytest.raises(KeyError, match="callers own"), Arbiter(c, clock=FakeClock()) as a:
-        d = a.step(typed(0.0))
-        assert d.controller == "performant"
-        raise KeyError("callers own")
-    assert a.closed and a.fault_counts["record-write-failed"] >= 1
-    w = a._records
-    assert w is not None and w.closed and w.count == 0 and w.failed >= 1
-    a.close()  # idempotent
-
-
-def test_writer_counts_only_records_that_reached_the_file(tmp_path: Path) -> None:
-    w = RecordWriter(tmp_path / "r.jsonl")
-    for i in range(3):
-        w.write({"i": i})
-    w.close()
-    assert (w.count, w.pending, w.failed) == (3, 0, 0)
-    w2 = RecordWriter(tmp_path / "r.jsonl", mode="w")
-    w2.write({"i": np.float32(1.5), "n": np.int64(3), "x": object(), "f": math.inf})
-    w2.close()
-    (rec,) = read_records(tmp_path / "r.jsonl")
-    assert rec["i"] == 1.5 and rec["n"] == 3 and rec["f"] == "inf" and rec["x"].startswith("<")
-
-
-def test_torn_last_line_is_skipped_but_bad_middle_lines_raise(tmp_path: Path) -> None:
-    from rta_sdk.errors import RtaError
-
-    p = tmp_path / "r.jsonl"
-    p.write_text('{"a": 1}\n{"b": 2}\n{"c": 3, "d"')
-    assert [r for r in read_records(p)] == [{"a": 1}, {"b": 2}]
-    p.write_text('{"a": 1}\n{"b": \n{"c": 3}\n')
-    with pytest.raises(RtaError, match=":2: not a JSON record"):
-        list(read_records(p))
-
-
-def test_interval_flush_is_driven_by_time(tmp_path: Path) -> None:
-    p = tmp_path / "r.jsonl"
-    w = RecordWriter(p, flush="interval", flush_interval_ms=50.0)
-    w.write({"one": 1})
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline and not p.read_text():
-        time.sleep(0.02)
-    assert p.read_text() == '{"one":1}\n' and w.count == 1  # flushed while still open
-    w.close()
-
-
-@pytest.mark.slow
-def test_sigkill_after_a_quiet_period_loses_nothing_with_interval_flush(tmp_path: Path) -> None:
-    p = tmp_path / "r.jsonl"
-    code = textwrap.dedent(f"""
-        import time
-        from rta_sdk.records import RecordWriter
-        w = RecordWriter({str(p)!r}, flush="interval", flush_interval_ms=200.0)
-        w.write({{"step": 1}})
-        print("written", flush=True)
-        time.sleep(30)
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None and proc.stdout.readline().strip() == "written"
-    time.sleep(1.0)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=10)
-    assert list(read_records(p)) == [{"step": 1}]
 
 
 def test_step_after_close_is_counted_and_logged(caplog, tmp_path: Path) -> None:

@@ -97,7 +97,11 @@ def run(strategy: str, items: list, seed: int = 0):
     return a, rules, out
 
 
-@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=5 * settings.default.max_examples,  # 500 dev, 2,000 ci, 20,000 nightly
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(strategy=st.sampled_from(STRATS), items=st.lists(step_item, min_size=1, max_size=40))
 def test_safety_invariants(strategy, items) -> None:
     a, rules, out = run(strategy, items)
@@ -122,7 +126,7 @@ def test_safety_invariants(strategy, items) -> None:
     assert a.switch_count == switched == a.forward_switches + a.reverse_switches
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(items=st.lists(step_item, min_size=1, max_size=30), seed=st.integers(0, 3))
 def test_same_inputs_and_seed_same_decisions(items, seed) -> None:
     _, _, a = run("dynamic-simplex", items, seed)
@@ -131,7 +135,7 @@ def test_same_inputs_and_seed_same_decisions(items, seed) -> None:
     assert strip == [(d.controller, d.reason, d.switched, d.shadow, d.planner) for d, _, _ in b]
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=3 * settings.default.max_examples, deadline=None)
 @given(bad=garbage)
 def test_step_never_raises(bad) -> None:
     a = make("dynamic-simplex")

@@ -18,7 +18,7 @@ from importlib import metadata
 from typing import Any, Protocol, runtime_checkable
 
 from ..clock import SYSTEM_CLOCK, Clock
-from ..errors import ConfigError, ObservationError
+from ..errors import ConfigError, ModelLoadError, ObservationError
 from ..types import Assessment, Verdict, coerce_assessment
 
 
@@ -194,8 +194,8 @@ def build_monitor(kind: str, options: Mapping[str, Any], where: str = "monitors"
     make = getattr(factory, "from_options", factory)
     try:
         mon = make(**dict(options))
-    except ConfigError:
-        raise
+    except (ConfigError, ModelLoadError):
+        raise  # a model that cannot load is the caller's to fail closed on
     except Exception as exc:
         raise ConfigError(
             f"{where}: cannot build monitor {kind!r} ({type(exc).__name__}: {exc})"

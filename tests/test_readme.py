@@ -1,0 +1,39 @@
+"""The README's embedding example runs as written: its `rta config default > rta.toml` and
+its Python block, in a fresh folder, with the shipped models."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import pytest
+
+from rta_sdk.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def blocks(kind: str) -> list[str]:
+    return re.findall(rf"```{kind}\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
+
+
+def test_readme_embedding_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert "rta config default > rta.toml" in "".join(blocks("bash"))
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["config", "default"]) == 0
+    (tmp_path / "rta.toml").write_text(out.getvalue())
+    (code,) = [b for b in blocks("python") if "Arbiter(" in b]
+    printed = io.StringIO()
+    scope: dict[str, object] = {"__name__": "__readme__"}
+    with contextlib.redirect_stdout(printed):
+        exec(compile(code, str(README), "exec"), scope)
+    drivers: list[tuple[float, str, str]] = scope["drivers"]  # type: ignore[assignment]
+    assert drivers[0][1] == "performant"
+    assert drivers[1][1:] == ("safety", "critical-alarm") and drivers[1][0] == pytest.approx(10.0)
+    # back to the performant controller only through a handover after the planner's answer
+    assert all(d[1:] == ("performant", "handover-done") for d in drivers[2:3]), drivers
+    assert scope["arbiter"].model_error is None  # type: ignore[attr-defined]

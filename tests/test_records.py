@@ -1,0 +1,326 @@
+"""RecordWriter and read_records: counts, failures, flushing by time, torn lines, cleaning."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import NOMINAL
+
+from rta_sdk import Arbiter, Observation
+from rta_sdk.config import config_from_mapping
+from rta_sdk.errors import RtaError
+from rta_sdk.records import RecordWriter, clean, read_records
+from rta_sdk.testing import FakeClock
+
+
+def typed(t: float, **kw: object) -> Observation:
+    args: dict[str, object] = {"t_s": t, "speed_mps": 3.0, "features": dict(NOMINAL)}
+    args.update(kw)
+    return Observation(**args)  # type: ignore[arg-type]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_full_disk_never_raises_from_close_and_does_not_mask_the_callers_error() -> None:
+    c = config_from_mapping({"surrogate": {"kind": "table"}, "records": {"path": "/dev/full"}})
+    with pytest.raises(KeyError, match="callers own"), Arbiter(c, clock=FakeClock()) as a:
+        d = a.step(typed(0.0))
+        assert d.controller == "performant"
+        raise KeyError("callers own")
+    assert a.closed and a.fault_counts["record-write-failed"] >= 1
+    w = a._records
+    assert w is not None and w.closed and w.count == 0 and w.failed >= 1
+    a.close()  # idempotent
+
+
+def test_writer_counts_only_records_that_reached_the_file(tmp_path: Path) -> None:
+    w = RecordWriter(tmp_path / "r.jsonl")
+    for i in range(3):
+        w.write({"i": i})
+    w.close()
+    assert (w.count, w.pending, w.failed) == (3, 0, 0)
+    w2 = RecordWriter(tmp_path / "r.jsonl", mode="w")
+    w2.write({"i": np.float32(1.5), "n": np.int64(3), "x": object(), "f": math.inf})
+    w2.close()
+    (rec,) = read_records(tmp_path / "r.jsonl")
+    assert rec["i"] == 1.5 and rec["n"] == 3 and rec["f"] == "inf" and rec["x"].startswith("<")
+
+
+def test_torn_last_line_is_skipped_but_bad_middle_lines_raise(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    p.write_text('{"a": 1}\n{"b": 2}\n{"c": 3, "d"')
+    assert [r for r in read_records(p)] == [{"a": 1}, {"b": 2}]
+    p.write_text('{"a": 1}\n{"b": \n{"c": 3}\n')
+    with pytest.raises(RtaError, match=":2: not a JSON record"):
+        list(read_records(p))
+
+
+def test_interval_flush_is_driven_by_time(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    w = RecordWriter(p, flush="interval", flush_interval_ms=50.0)
+    w.write({"one": 1})
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not p.read_text():
+        time.sleep(0.02)
+    assert p.read_text() == '{"one":1}\n' and w.count == 1  # flushed while still open
+    w.close()
+
+
+@pytest.mark.slow
+def test_sigkill_after_a_quiet_period_loses_nothing_with_interval_flush(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    code = textwrap.dedent(f"""
+        import time
+        from rta_sdk.records import RecordWriter
+        w = RecordWriter({str(p)!r}, flush="interval", flush_interval_ms=200.0)
+        w.write({{"step": 1}})
+        print("written", flush=True)
+        time.sleep(30)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "written"
+    time.sleep(1.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert list(read_records(p)) == [{"step": 1}]
+
+
+def test_writer_to_a_stream_and_misuse() -> None:
+    buf = io.StringIO()
+    w = RecordWriter(buf)
+    w.write({"a": 1})
+    assert json.loads(buf.getvalue()) == {"a": 1} and w.count == 1
+    w.close()
+    with pytest.raises(RtaError, match="closed"):
+        w.write({"a": 2})
+    for bad in ({"flush": "sometimes"}, {"flush_interval_ms": 0.0}, {"mode": "x"}):
+        with pytest.raises(ValueError):
+            RecordWriter(io.StringIO(), **bad)  # type: ignore[arg-type]
+    with pytest.raises(RtaError, match="cannot open"):
+        RecordWriter("/nonexistent-dir/r.jsonl")
+
+
+def test_mode_w_truncates_and_mode_a_appends(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    for mode, n in (("a", 1), ("a", 2), ("w", 1)):
+        with RecordWriter(p, mode=mode) as w:
+            w.write({"m": mode})
+        assert len(list(read_records(p))) == n
+
+
+def test_clean_is_strict_json_for_anything() -> None:
+    class Hostile:
+        def __repr__(self) -> str:
+            raise RuntimeError("repr")
+
+    nested: list = []
+    cur = nested
+    for _ in range(40):
+        cur.append([])
+        cur = cur[0]
+    out = clean(
+        {
+            "nan": math.nan,
+            1: -math.inf,
+            "h": Hostile(),
+            "deep": nested,
+            "e": __import__("rta_sdk").Verdict.CRITICAL,
+            "b": np.bool_(True),
+        }
+    )
+    text = json.dumps(out, allow_nan=False)
+    assert '"nan": "nan"' in text and '"1": "-inf"' in text and "<Hostile>" in text
+    assert "nested too deeply" in text and out["e"] == 2
+
+
+def test_a_failing_flush_is_counted_not_raised_by_flush(tmp_path: Path) -> None:
+    class Full(io.StringIO):
+        def flush(self) -> None:
+            raise OSError(28, "No space left on device")
+
+    w = RecordWriter(Full(), flush="interval", flush_interval_ms=10_000.0)
+    w.write({"a": 1})
+    w.flush()
+    assert (w.count, w.pending, w.failed) == (0, 0, 1) and "No space" in (w.error or "")
+    w.close()
+
+
+def test_build_record_is_exactly_the_documented_format() -> None:
+    from rta_sdk.records import RECORD_VERSION, build_record
+    from rta_sdk.types import (
+        Assessment,
+        ControlAction,
+        Decision,
+        EventKind,
+        PlannerAdvice,
+        Reason,
+        Scores,
+        SwitchKind,
+        Verdict,
+    )
+
+    d = Decision(
+        t_s=1.5,
+        controller="safety",
+        switched=True,
+        reason=Reason.CRITICAL_ALARM,
+        events=(EventKind.MONITOR,),
+        switch_kind=SwitchKind.FORWARD,
+        shadow=None,
+        control_action=ControlAction(5.0, 3.0),
+        scores=(Scores(0.5, 0.1), Scores(0.3, 0.0, False)),
+        planner=PlannerAdvice(0, True, 500, 1.23456, "iterations", (2.5, 2.0), (400, 100), "numba"),
+        switches=1,
+        fault=False,
+        detail="monitor occ: CRITICAL",
+    )
+    o = Observation(1.5, 4.0, {"a": 1.0}, {}, {"speed": 20.0}, 2, 10.0)
+    rec = build_record(
+        d,
+        step=7,
+        latency_us=12.3456,
+        observation=o,
+        verdicts={"occ": Assessment(Verdict.CRITICAL, -0.1, "dark"), "m": Assessment(Verdict.OK)},
+        fault_classes={"occ": "intermittent"},
+        controllers=("performant", "safety"),
+        config_sha256="c" * 64,
+        model="m" * 64,
+        source="step",
+    )
+    assert RECORD_VERSION == 2
+    assert rec == {
+        "v": 2,
+        "t_s": 1.5,
+        "step": 7,
+        "source": "step",
+        "events": ["monitor"],
+        "controller": "safety",
+        "shadow": None,
+        "switched": True,
+        "switch_kind": "forward",
+        "reason": "critical-alarm",
+        "fault": False,
+        "detail": "monitor occ: CRITICAL",
+        "switches": 1,
+        "latency_us": 12.35,
+        "speed_mps": 4.0,
+        "features": {"a": 1.0},
+        "input_ages_ms": {"speed": 20.0},
+        "segment": 2,
+        "monitors": {
+            "occ": {
+                "verdict": "CRITICAL",
+                "margin": -0.1,
+                "detail": "dark",
+                "fault_class": "intermittent",
+            },
+            "m": {"verdict": "OK", "margin": 0.0, "detail": ""},
+        },
+        "scores": [
+            {"controller": "performant", "performance": 0.5, "collision": 0.1, "in_domain": True},
+            {"controller": "safety", "performance": 0.3, "collision": 0.0, "in_domain": False},
+        ],
+        "planner": {
+            "controller": 0,
+            "done": True,
+            "iterations": 500,
+            "elapsed_ms": 1.235,
+            "stopped": "iterations",
+            "q": [2.5, 2.0],
+            "visits": [400, 100],
+            "kernel": "numba",
+        },
+        "control_action": {"speed_cap_mps": 5.0, "decel_request_mps2": 3.0},
+        "config_sha256": "c" * 64,
+        "model": "m" * 64,
+    }
+    bare = build_record(
+        Decision(0.0, "performant", False, Reason.KEEP),
+        step=0,
+        latency_us=0.0,
+        observation=None,
+        verdicts={},
+        fault_classes={},
+        controllers=("performant", "safety"),
+        config_sha256="",
+        model=None,
+    )
+    assert bare["speed_mps"] is None and bare["features"] is None and bare["segment"] is None
+    assert bare["planner"] is None and bare["control_action"] is None and bare["scores"] == []
+    assert bare["input_ages_ms"] is None and bare["source"] == "step"
+
+
+def test_read_records_skips_blank_lines_and_names_non_objects(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    p.write_text('\n{"a": 1}\n\n  \n{"b": 2}\n')
+    assert list(read_records(p)) == [{"a": 1}, {"b": 2}]
+    p.write_text('{"a": 1}\n[1, 2]\n')
+    with pytest.raises(RtaError, match=r"r\.jsonl:2: not a JSON object"):
+        list(read_records(p))
+    p.write_text('{"a": 1}\n{"b": \n')  # a bad last line that ended with its newline: not torn
+    with pytest.raises(RtaError, match=r":2: not a JSON record"):
+        list(read_records(p))
+
+
+def test_a_failing_write_is_counted_logged_once_and_raised(caplog) -> None:
+    class Broken(io.StringIO):
+        def write(self, s: str) -> int:
+            raise OSError(28, "No space left on device")
+
+    w = RecordWriter(Broken())
+    with caplog.at_level("WARNING", logger="rta_sdk"):
+        for _ in range(2):
+            with pytest.raises(OSError):
+                w.write({"a": 1})
+    assert (
+        w.failed == 2 and w.count == 0 and w.error == "OSError: [Errno 28] No space left on device"
+    )
+    assert caplog.text.count("decision records to <stream> are failing (OSError") == 1
+
+
+def test_close_flushes_stops_the_timer_and_survives_a_failing_close(tmp_path: Path) -> None:
+    w = RecordWriter(tmp_path / "r.jsonl", flush="interval", flush_interval_ms=60_000.0)
+    w.write({"a": 1})
+    timer = w._timer
+    assert timer is not None and timer.is_alive() and w.pending == 1
+    w.close()
+    assert not timer.is_alive() and (w.count, w.pending) == (1, 0) and w.closed
+    w.flush()  # a flush after close does nothing
+    w.close()
+
+    class BadClose(RecordWriter):
+        pass
+
+    w2 = BadClose(tmp_path / "r2.jsonl", flush="interval", flush_interval_ms=60_000.0)
+    w2.write({"a": 1})
+
+    class FailingFile(io.StringIO):
+        def flush(self) -> None:
+            raise OSError(5, "I/O error")
+
+        def close(self) -> None:
+            raise OSError(5, "I/O error on close")
+
+    w2._fh.close()
+    w2._fh = FailingFile()
+    w2.close()
+    assert w2.closed and w2.failed == 1 and w2.pending == 0 and w2.count == 0
+
+
+def test_interpreter_exit_closes_open_writers(tmp_path: Path) -> None:
+    from rta_sdk import records
+
+    w = RecordWriter(tmp_path / "r.jsonl", flush="interval", flush_interval_ms=60_000.0)
+    w.write({"a": 1})
+    records._close_all()
+    assert w.closed and list(read_records(tmp_path / "r.jsonl")) == [{"a": 1}]
