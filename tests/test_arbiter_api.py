@@ -141,7 +141,9 @@ def test_a_hostile_exception_inside_a_plugin_still_fails_closed() -> None:
 
     a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), surrogate=Sur())  # type: ignore[arg-type]
     d = a.step(Observation(0.0, 1.0, NOMINAL))
-    assert d.reason is Reason.SURROGATE_FAULT and d.detail == "BadError" and d.controller == "safety"
+    assert (
+        d.reason is Reason.SURROGATE_FAULT and d.detail == "BadError" and d.controller == "safety"
+    )
 
 
 def test_last_resort_when_the_switching_routine_itself_fails() -> None:
