@@ -181,6 +181,7 @@ def assemble(
             flush=config.records.flush,
             flush_interval_ms=config.records.flush_interval_ms,
             clock=clock,
+            mode="a" if config.records.mode == "append" else "w",
         )
         own = True
     error = "; ".join(errors) or None

@@ -36,7 +36,9 @@ def _cmd_config_default(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    res = run_demo(strategy=args.strategy, surrogate=args.surrogate, seed=args.seed)
+    res = run_demo(
+        strategy=args.strategy, surrogate=args.surrogate, seed=args.seed, records_path=args.records
+    )
     if args.json:
         print(json.dumps(res.summary, indent=2))
         return 0
@@ -107,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--surrogate", default="onnx", choices=("onnx", "table"))
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--json", action="store_true", help="print only the summary as JSON")
+    d.add_argument("--records", default="", help="write the decision records (JSON Lines) here")
     d.set_defaults(func=_cmd_demo)
 
     m = sub.add_parser("monitor", help="run a camera monitor on image files (OOD: as a stream)")

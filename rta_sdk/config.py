@@ -145,6 +145,7 @@ class SurrogateConfig:
 @dataclass(frozen=True, slots=True)
 class RecordsConfig:
     path: str = ""  # empty: no records file
+    mode: Literal["append", "truncate"] = "append"  # an existing file is kept or emptied
     flush: Literal["every", "interval"] = "every"
     flush_interval_ms: float = 1000.0
     every_step: bool = False  # also record steps without event, switch or fault

@@ -9,6 +9,7 @@ arbiter: events, forward switch, planner, domain rules, handover and records.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -31,11 +32,17 @@ class DemoResult:
     summary: dict[str, object]
 
 
-def demo_config(strategy: str = "dynamic-simplex", surrogate: str = "onnx") -> RtaConfig:
+def demo_config(
+    strategy: str = "dynamic-simplex", surrogate: str = "onnx", records_path: str = ""
+) -> RtaConfig:
     route = route_from_labels(TRACK1_LABELS, TRACK1_LENGTHS_M)
-    base = config_from_mapping({"strategy": strategy, "surrogate": {"kind": surrogate}})
-    import dataclasses
-
+    base = config_from_mapping(
+        {
+            "strategy": strategy,
+            "surrogate": {"kind": surrogate},
+            "records": {"path": records_path, "mode": "truncate"},
+        }
+    )
     return dataclasses.replace(base, route=route)
 
 
@@ -46,8 +53,9 @@ def run_demo(
     dt_s: float = 0.05,
     fault: tuple[float, float] = (20.0, 45.0),
     max_time_s: float = 400.0,
+    records_path: str = "",
 ) -> DemoResult:
-    cfg = demo_config(strategy, surrogate)
+    cfg = demo_config(strategy, surrogate, records_path)
     clock = ManualClock()
     arb = Arbiter(cfg, clock=clock)
     rng = np.random.default_rng(seed)
@@ -127,6 +135,9 @@ def run_demo(
         clock.advance(dt_s)
     arb.close()
     summary = arb.summary()
+    summary["model_sha256"] = getattr(arb.surrogate, "digest", None)
+    kernels = {d.planner.kernel for d in decisions if d.planner is not None and d.planner.kernel}
+    summary["planner_kernel"] = ", ".join(sorted(kernels)) or None
     summary["travel_time_s"] = round(t, 2)
     summary["completed"] = seg >= len(cfg.route)
     times: dict[str, float] = {}
