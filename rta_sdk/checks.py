@@ -1,7 +1,7 @@
 """Pluggable safety-verification protocols (reachability, contracts, ...).
 
 A check that returns CRITICAL forces the forward switch; one that raises or returns garbage
-is a fault and fails closed (SPEC section 3: the myopic selector accepts the verdicts of
+is a fault and fails closed (paper, section 3.1: the myopic selector accepts the verdicts of
 safety-verification protocols).
 """
 

@@ -42,7 +42,7 @@ class ControllerConfig:
 
 @dataclass(frozen=True, slots=True)
 class RewardConfig:
-    """Weights of R = a1*lp - a2*lf [- a3*lc on reverse switches] (SPEC section 2)."""
+    """Weights of R = a1*lp - a2*lf [- a3*lc on reverse switches] (paper, section 2.2)."""
 
     a1: float = 1.0
     a2: float = 1.0

@@ -1,4 +1,4 @@
-"""Reward of SPEC section 2.
+"""The reward of the paper, section 2.2 (Problem Formulation).
 
 forward (and staying):  R = a1 * lp - a2 * lf
 reverse switch:         R = a1 * lp - a2 * lf - a3 * lc,  lc = 0 if omega <= 1 else omega / m_s

@@ -18,7 +18,7 @@ from .errors import ConfigError
 
 
 class FeatureKind(str, Enum):
-    """Role of a feature in the SMDP state (SPEC section 2)."""
+    """Role of a feature in the SMDP state (paper, section 2.2)."""
 
     STRUCTURAL = "structural"  # w^s: known a priori for the route ahead
     TEMPORAL = "temporal"  # w^q: weather, unknown in the future

@@ -41,7 +41,7 @@ class Role(str, Enum):
 
 
 class EventKind(str, Enum):
-    """Decision events of the SMDP (SPEC section 2)."""
+    """Decision events of the SMDP (paper, section 2.2)."""
 
     START = "start"
     SCENE = "scene"
@@ -127,7 +127,7 @@ class Scores:
 
 @dataclass(frozen=True, slots=True)
 class ControlAction:
-    """The change of control action a switch carries (SPEC section 3, switching routine)."""
+    """The change of control action a switch carries (paper, section 3.4)."""
 
     speed_cap_mps: float | None = None
     decel_request_mps2: float | None = None
