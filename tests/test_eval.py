@@ -5,13 +5,15 @@ import pytest
 
 
 def test_quick_grid_is_reproducible_and_reports(shared_data, tmp_path) -> None:
-    from rta_sdk.integrations.eval.campaign import grid, local_executor, report, run_campaign
+    from rta_sdk.executor import LocalExecutor
+    from rta_sdk.integrations.eval.campaign import grid, report, run_campaign, worker_setup
 
     d = shared_data / "dynamic-simplex"
     tasks = grid(2, configs=("LBC", "DS"), faults=("none", "permanent"), tracks=(1, 4))
-    ex = local_executor(str(d), str(d / "historical_segments.csv"), 2)
-    a = run_campaign(tasks, tmp_path / "a", ex).read_text()
-    b = run_campaign(tasks, tmp_path / "b", ex).read_text()
+    setup = worker_setup(str(d), str(d / "historical_segments.csv"))
+    ex = LocalExecutor(2)
+    a = run_campaign(tasks, tmp_path / "a", ex, setup).read_text()
+    b = run_campaign(tasks, tmp_path / "b", ex, setup).read_text()
     assert a == b and len(a.splitlines()) == 1 + len(tasks)
     pytest.importorskip("matplotlib")
     pngs = report(tmp_path / "a")

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import functools
 import json
-import sys
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rta_sdk.executor import Executor
 
 from .sim import ABLATION, CONFIGS, PAPER_CONFIGS, Outcomes, load_track, run, to_row
 
@@ -54,23 +56,12 @@ def _one(task: Task) -> dict[str, Any]:
     return to_row(r)
 
 
-Executor = Callable[[Sequence[Task], Callable[[], None]], Iterable[dict[str, Any]]]
+def worker_setup(data_dir: str, outcomes: str, held_out_only: bool = True) -> Callable[[], None]:
+    """What each worker loads once (outcome table, start weathers, tracks): a picklable call.
 
-
-def local_executor(
-    data_dir: str, outcomes: str, workers: int, held_out_only: bool = True
-) -> Executor:
-    """Local processes; any callable of the same shape can send tasks elsewhere."""
-
-    def execute(tasks: Sequence[Task], tick: Callable[[], None]) -> Iterable[dict[str, Any]]:
-        with ProcessPoolExecutor(
-            workers, initializer=_init, initargs=(data_dir, outcomes, held_out_only)
-        ) as ex:
-            for row in ex.map(_one, tasks, chunksize=8):
-                tick()
-                yield row
-
-    return execute
+    Tasks carry only their configuration name, track, fault mode and seed.
+    """
+    return functools.partial(_init, data_dir, outcomes, held_out_only)
 
 
 def grid(
@@ -116,17 +107,29 @@ def cost_grid(
     ]
 
 
-def run_campaign(tasks: Sequence[Task], out: Path, execute: Executor) -> Path:
-    try:
-        from tqdm import tqdm
+def run_campaign(
+    tasks: Sequence[Task], out: Path, executor: Executor, setup: Callable[[], None]
+) -> Path:
+    """Run every task through ``executor`` and write runs.csv, timings.csv, summary.json.
 
-        bar = tqdm(total=len(tasks), desc="runs", file=sys.stderr)
-        tick = lambda: bar.update(1)  # noqa: E731
-    except ImportError:  # pragma: no cover
-        bar, tick = None, lambda: None
-    rows = list(execute(tasks, tick))
-    if bar is not None:
-        bar.close()
+    A task that failed on every attempt is listed in failures.json (and left out of the
+    tables); :func:`failures` reads it back.
+    """
+    rows: list[dict[str, Any]] = []
+    failed: list[dict[str, Any]] = []
+    for r in executor.run(_one, tasks, setup=setup, progress="runs"):
+        if r.ok and r.value is not None:
+            rows.append(r.value)
+        else:
+            failed.append({**dataclasses.asdict(r.task), "error": r.error, "attempts": r.attempts})
+    out.mkdir(parents=True, exist_ok=True)
+    fail_path = out / "failures.json"
+    if failed:
+        fail_path.write_text(json.dumps(failed, indent=2) + "\n")
+    elif fail_path.exists():
+        fail_path.unlink()
+    if not rows:
+        raise RuntimeError(f"every one of {len(tasks)} runs failed; see {fail_path}")
     rows.sort(
         key=lambda r: (
             r["fault"],
@@ -138,7 +141,6 @@ def run_campaign(tasks: Sequence[Task], out: Path, execute: Executor) -> Path:
             r["seed"],
         )
     )
-    out.mkdir(parents=True, exist_ok=True)
     path = out / "runs.csv"
     # outcomes are a function of the seed alone; planner times depend on the machine, so
     # they go to their own file and runs.csv is the same for the same seed
@@ -306,3 +308,9 @@ def _sensitivity_plot(
     fig.savefig(p, dpi=90)
     plt.close(fig)
     return p
+
+
+def failures(out: Path) -> list[dict[str, Any]]:
+    """The tasks of a campaign folder that failed on every attempt (none: empty)."""
+    p = out / "failures.json"
+    return list(json.loads(p.read_text())) if p.exists() else []

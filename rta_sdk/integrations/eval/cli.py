@@ -12,6 +12,8 @@ DEFAULT_DATA = Path(os.environ.get("RTA_DATA_DIR", "../shared/data")) / "dynamic
 
 
 def add_parser(sub: Any) -> None:
+    from rta_sdk.executor import add_executor_arguments
+
     p = sub.add_parser("eval", help="trace-driven experiments on the authors' CARLA runs")
     s = p.add_subparsers(dest="eval_command", required=True)
     r = s.add_parser("run", help="run the grid of configurations x tracks x runs x faults")
@@ -21,7 +23,7 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--runs", type=int, default=30)
     r.add_argument("--quick", action="store_true", help="3 runs, one fault mode (for CI)")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_executor_arguments(r, os.cpu_count() or 1)
     r.add_argument(
         "--experiment",
         default="main",
@@ -44,13 +46,16 @@ def add_parser(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     import sys
 
+    from rta_sdk.executor import executor_from_args
+
     from .campaign import (
         ablation_grid,
         cost_grid,
+        failures,
         grid,
-        local_executor,
         run_campaign,
         sensitivity_grid,
+        worker_setup,
     )
 
     data = Path(args.data_dir)
@@ -60,7 +65,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     # the default outcome file is the surrogate's training file: only its held-out rows are
     # drawn; a file given with --outcomes is used whole
-    ex = local_executor(str(data), str(outcomes), args.workers, held_out_only=args.outcomes is None)
+    setup = worker_setup(str(data), str(outcomes), held_out_only=args.outcomes is None)
+    ex = executor_from_args(args)
     runs = 3 if args.quick else args.runs
     which = (
         ("main", "ablation", "sensitivity", "cost")
@@ -78,8 +84,14 @@ def _run(args: argparse.Namespace) -> int:
         else:
             tasks = cost_grid(max(1, runs // 3), seed=args.seed)
         out = Path(args.out) if len(which) == 1 else Path(args.out) / name
-        path = run_campaign(tasks, out, ex)
+        path = run_campaign(tasks, out, ex, setup)
         print(f"wrote {path} ({len(tasks)} runs) and {path.parent / 'summary.json'}")
+        lost = failures(out)
+        if lost:
+            print(
+                f"rta eval: {len(lost)} runs failed; see {out / 'failures.json'}", file=sys.stderr
+            )
+            return 1
     return 0
 
 

@@ -140,7 +140,8 @@ def run(
     # planning bounded by iterations only (budget and slice unbounded): decisions do not
     # depend on the machine's speed, and the planner times are real
     cfg = dataclasses.replace(
-        config_from_mapping({
+        config_from_mapping(
+            {
                 "strategy": CONFIGS[config],
                 "reward": {"a1": a1, "a2": 1.0, "a3": a3},
                 "planning": {"max_iterations": iterations, "budget_ms": 6e4, "slice_ms": 6e4},

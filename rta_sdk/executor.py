@@ -1,0 +1,378 @@
+"""Running many independent tasks: in this process, in local processes, or on a Ray cluster.
+
+One interface for every campaign (``rta eval run``, ``rta sim run``, ``rta sim collect``,
+``rta replay --jobs``): :meth:`Executor.run` maps a picklable module-level function over a
+sequence of small task objects (a config name, a seed, a file reference: what a task needs,
+not the models) and yields one :class:`TaskResult` per task **in task order**, whichever
+worker finished first, so that a results file is the same for every executor and worker
+count. ``setup`` runs once per worker before its first task (load models there, into module
+state). A task that raises, or whose worker is lost (a killed process, a lost Ray node), is
+retried up to ``max_attempts`` times in all and then reported as a failed result with the
+error: never silently dropped. Progress shows as a tqdm bar on stderr when tqdm is installed.
+
+- :class:`InlineExecutor`: in this process, one task at a time (debugging, tests);
+- :class:`LocalExecutor`: a pool of local processes (the default);
+- :class:`RayExecutor`: Ray actors, one per worker, on a local or an existing cluster
+  (extra ``ray``); ``address=None`` starts a private local cluster.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar, cast
+
+from .errors import ConfigError, require
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+KINDS = ("local", "ray", "inline")
+
+
+@dataclass(frozen=True, slots=True)
+class TaskResult(Generic[T, R]):
+    """The outcome of one task: ``value``, or ``error`` once every attempt failed."""
+
+    index: int
+    task: T
+    value: R | None
+    error: str | None
+    attempts: int
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+class Executor(Protocol):
+    name: str
+    workers: int
+
+    def run(
+        self,
+        fn: Callable[[T], R],
+        tasks: Sequence[T],
+        *,
+        setup: Callable[[], None] | None = None,
+        progress: str | None = None,
+    ) -> Iterator[TaskResult[T, R]]: ...
+
+
+class _Progress:
+    def __init__(self, total: int, desc: str | None) -> None:
+        self._bar: Any = None
+        if desc is not None:
+            try:
+                from tqdm import tqdm
+            except ImportError:  # pragma: no cover - tqdm comes with every campaign extra
+                return
+            self._bar = tqdm(total=total, desc=desc, file=sys.stderr)
+
+    def tick(self) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _error_text(exc: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(exc), exc)).strip()[:2000]
+
+
+class _Run(Generic[T, R]):
+    """The bookkeeping of one run: attempts, errors, progress, results held back until every
+    earlier task is done (so that results come in task order)."""
+
+    def __init__(self, tasks: Sequence[T], max_attempts: int, progress: str | None) -> None:
+        self.tasks = tasks
+        self.max_attempts = max_attempts
+        self.attempts = [0] * len(tasks)
+        self.bar = _Progress(len(tasks), progress)
+        self._held: dict[int, TaskResult[T, R]] = {}
+        self._next = 0
+
+    def _release(self, r: TaskResult[T, R]) -> Iterator[TaskResult[T, R]]:
+        self.bar.tick()
+        self._held[r.index] = r
+        while self._next in self._held:
+            yield self._held.pop(self._next)
+            self._next += 1
+
+    def ok(self, i: int, value: R) -> Iterator[TaskResult[T, R]]:
+        return self._release(TaskResult(i, self.tasks[i], value, None, self.attempts[i]))
+
+    def failed(self, i: int, error: str, again: deque[int]) -> Iterator[TaskResult[T, R]]:
+        """Queue task ``i`` again, or report it once it has had every attempt."""
+        if self.attempts[i] < self.max_attempts:
+            again.append(i)
+            return iter(())
+        return self._release(TaskResult(i, self.tasks[i], None, error, self.attempts[i]))
+
+
+class InlineExecutor:
+    """Every task in this process, in order."""
+
+    name = "inline"
+
+    def __init__(self, max_attempts: int = 3) -> None:
+        self.workers = 1
+        self.max_attempts = _attempts(max_attempts)
+
+    def run(
+        self,
+        fn: Callable[[T], R],
+        tasks: Sequence[T],
+        *,
+        setup: Callable[[], None] | None = None,
+        progress: str | None = None,
+    ) -> Iterator[TaskResult[T, R]]:
+        st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
+        todo = deque(range(len(tasks)))
+        try:
+            if setup is not None:
+                setup()
+            while todo:
+                i = todo.popleft()
+                st.attempts[i] += 1
+                try:
+                    value = fn(tasks[i])
+                except Exception as exc:
+                    # retried at once: the order of results stays the order of tasks
+                    again: deque[int] = deque()
+                    yield from st.failed(i, _error_text(exc), again)
+                    todo.extendleft(again)
+                    continue
+                yield from st.ok(i, value)
+        finally:
+            st.bar.close()
+
+
+class LocalExecutor:
+    """A pool of ``workers`` local processes.
+
+    A task that raises is retried. A worker that dies takes its pool down with every task in
+    flight: those tasks are not charged an attempt but run again one at a time, alone in a
+    pool of one, so that only the task that kills its worker uses up its attempts.
+    """
+
+    name = "local"
+
+    def __init__(self, workers: int, max_attempts: int = 3) -> None:
+        if workers < 1:
+            raise ConfigError(f"workers: must be >= 1, got {workers}")
+        self.workers = workers
+        self.max_attempts = _attempts(max_attempts)
+
+    def run(
+        self,
+        fn: Callable[[T], R],
+        tasks: Sequence[T],
+        *,
+        setup: Callable[[], None] | None = None,
+        progress: str | None = None,
+    ) -> Iterator[TaskResult[T, R]]:
+        st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
+        todo = deque(range(len(tasks)))
+        solo: deque[int] = deque()  # in flight when a pool broke: rerun alone
+        try:
+            while todo or solo:
+                if solo:
+                    yield from self._round(fn, setup, deque([solo.popleft()]), 1, st, solo)
+                else:
+                    yield from self._round(fn, setup, todo, self.workers, st, solo)
+        finally:
+            st.bar.close()
+
+    def _round(
+        self,
+        fn: Callable[[T], R],
+        setup: Callable[[], None] | None,
+        queue: deque[int],
+        width: int,
+        st: _Run[T, R],
+        solo: deque[int],
+    ) -> Iterator[TaskResult[T, R]]:
+        """One process pool, until ``queue`` is done or the pool breaks."""
+        pool = ProcessPoolExecutor(width, initializer=setup)
+        running: dict[Future[R], int] = {}
+        try:
+            while queue or running:
+                while queue and len(running) < width:
+                    i = queue.popleft()
+                    st.attempts[i] += 1
+                    running[pool.submit(fn, st.tasks[i])] = i
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = running.pop(fut)
+                    exc = fut.exception()
+                    if exc is None:
+                        yield from st.ok(i, fut.result())
+                    elif isinstance(exc, BrokenProcessPool):
+                        if width == 1:  # alone in its pool: this task killed its worker
+                            yield from st.failed(i, f"worker lost: {_error_text(exc)}", solo)
+                        else:
+                            for j in (i, *running.values()):
+                                st.attempts[j] -= 1
+                                solo.append(j)
+                            running.clear()
+                        return
+                    else:
+                        yield from st.failed(i, _error_text(exc), queue)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayExecutor:
+    """Ray actors, one per worker, each running ``setup`` once.
+
+    ``address``: ``None`` starts a private local cluster (``num_cpus = workers``) that
+    :meth:`close` shuts down; ``"auto"`` or ``"ray://host:10001"`` joins an existing one (left
+    running). Tasks and results travel through Ray's object store: keep them small. A lost
+    actor is replaced and its task retried.
+    """
+
+    name = "ray"
+
+    def __init__(
+        self, workers: int | None = None, address: str | None = None, max_attempts: int = 3
+    ) -> None:
+        if workers is not None and workers < 1:
+            raise ConfigError(f"workers: must be >= 1, got {workers}")
+        self.address = address
+        self.max_attempts = _attempts(max_attempts)
+        self._ray: Any = cast(Any, require("ray", "ray"))
+        self._started = False
+        if not self._ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "configure_logging": False,
+            }
+            if address:
+                kwargs["address"] = address
+            else:
+                kwargs["num_cpus"] = workers or 1
+            self._ray.init(**kwargs)
+            self._started = not address
+        cpus = int(self._ray.cluster_resources().get("CPU", 1))
+        self.workers = workers or max(cpus, 1)
+
+    def close(self) -> None:
+        """Shut down the private cluster this executor started (not a joined one)."""
+        if self._started and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._started = False
+
+    def run(
+        self,
+        fn: Callable[[T], R],
+        tasks: Sequence[T],
+        *,
+        setup: Callable[[], None] | None = None,
+        progress: str | None = None,
+    ) -> Iterator[TaskResult[T, R]]:
+        ray = self._ray
+        worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+        st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
+        todo = deque(range(len(tasks)))
+        free = [worker_cls.remote(setup) for _ in range(max(1, min(self.workers, len(tasks))))]
+        running: dict[Any, tuple[int, Any]] = {}
+        try:
+            while todo or running:
+                while todo and free:
+                    i, actor = todo.popleft(), free.pop()
+                    st.attempts[i] += 1
+                    running[actor.run.remote(fn, tasks[i])] = (i, actor)
+                (ref,), _ = ray.wait(list(running), num_returns=1)
+                i, actor = running.pop(ref)
+                try:
+                    value = ray.get(ref)
+                except ray.exceptions.RayActorError as exc:
+                    free.append(worker_cls.remote(setup))  # replace the lost actor
+                    yield from st.failed(i, f"worker lost: {_error_text(exc)}", todo)
+                    continue
+                except ray.exceptions.RayTaskError as exc:
+                    free.append(actor)
+                    yield from st.failed(i, _error_text(exc.cause or exc), todo)
+                    continue
+                free.append(actor)
+                yield from st.ok(i, value)
+        finally:
+            st.bar.close()
+            for actor in free + [a for _, a in running.values()]:
+                try:
+                    ray.kill(actor)
+                except Exception:  # already gone
+                    continue
+
+
+class _RayWorker:
+    """A Ray actor: ``setup`` once (models into module state), then tasks."""
+
+    def __init__(self, setup: Callable[[], None] | None) -> None:
+        if setup is not None:
+            setup()
+
+    def run(self, fn: Callable[[Any], Any], task: Any) -> Any:
+        return fn(task)
+
+
+def _attempts(n: int) -> int:
+    if n < 1:
+        raise ConfigError(f"max_attempts: must be >= 1, got {n}")
+    return n
+
+
+def make_executor(
+    kind: str = "local", workers: int = 1, address: str | None = None, max_attempts: int = 3
+) -> InlineExecutor | LocalExecutor | RayExecutor:
+    """An executor by name (``--executor local|ray|inline``)."""
+    if kind == "inline" or (kind == "local" and workers == 1):
+        return InlineExecutor(max_attempts)
+    if kind == "local":
+        return LocalExecutor(workers, max_attempts)
+    if kind == "ray":
+        return RayExecutor(workers, address, max_attempts)
+    raise ConfigError(f"executor: {kind!r} is not allowed; allowed values: {list(KINDS)}")
+
+
+def add_executor_arguments(parser: Any, default_workers: int) -> None:
+    """``--executor``, ``--workers``, ``--address`` and ``--retries`` for a campaign command."""
+    parser.add_argument(
+        "--executor", default="local", choices=KINDS, help="where tasks run (ray: extra 'ray')"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=default_workers, help="worker processes or Ray actors"
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="ray: an existing cluster ('auto', 'ray://host:10001'); default: a private local one",
+    )
+    parser.add_argument(
+        "--retries", type=int, default=2, help="times a failed or lost task is tried again"
+    )
+
+
+def executor_from_args(args: Any) -> InlineExecutor | LocalExecutor | RayExecutor:
+    return make_executor(args.executor, args.workers, args.address, args.retries + 1)
+
+
+__all__ = [
+    "Executor",
+    "InlineExecutor",
+    "LocalExecutor",
+    "RayExecutor",
+    "TaskResult",
+    "add_executor_arguments",
+    "executor_from_args",
+    "make_executor",
+]
