@@ -1,0 +1,110 @@
+"""Model sets: located by folder, environment or package resource; verified file by file."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from rta_sdk.artifacts import (
+    ENV_MODELS_DIR,
+    ModelSet,
+    sha256_bytes,
+    sha256_file,
+    shipped_models,
+    single_thread_session,
+)
+from rta_sdk.errors import ModelLoadError
+
+MODELS = Path(__file__).resolve().parents[1] / "rta_sdk" / "models"
+
+
+def make_set(tmp_path: Path, files: dict[str, bytes], extra: dict | None = None) -> Path:
+    d = tmp_path / "set"
+    d.mkdir(exist_ok=True)
+    entries = {}
+    for name, data in files.items():
+        (d / name).write_bytes(data)
+        entries[name.split(".")[0]] = {"file": name, "sha256": sha256_bytes(data)}
+    manifest = {"format": "rta-sdk-models", **entries, **(extra or {})}
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    return d
+
+
+def test_the_shipped_set_is_a_package_resource() -> None:
+    ms = ModelSet.locate()
+    assert ms.label == "<package rta_sdk/models>"
+    spec = ms.entry("surrogate")
+    data = ms.read_entry(spec)
+    assert sha256_bytes(data) == spec["sha256"] == sha256_file(MODELS / "surrogate.onnx")
+    assert shipped_models("highway").name == "highway"
+    sess = ms.session(spec)
+    assert [i.name for i in sess.get_inputs()] == ["features"]
+
+
+def test_explicit_folder_then_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    d = make_set(tmp_path, {"a.bin": b"hello"})
+    monkeypatch.setenv(ENV_MODELS_DIR, str(d))
+    assert ModelSet.locate().label == str(d)
+    assert ModelSet.locate().read_entry(ModelSet.locate().entry("a")) == b"hello"
+    monkeypatch.delenv(ENV_MODELS_DIR)
+    assert ModelSet.locate(d).label == str(d)
+    assert ModelSet.locate().label.startswith("<package")
+
+
+@pytest.mark.parametrize(
+    "manifest, message",
+    [
+        (None, "model manifest not found"),
+        ("{not json", "unreadable manifest"),
+        ('["a list"]', "not an rta-sdk model manifest"),
+        ('{"format": "other"}', "not an rta-sdk model manifest"),
+    ],
+)
+def test_bad_manifests(tmp_path: Path, manifest: str | None, message: str) -> None:
+    d = tmp_path / "m"
+    d.mkdir()
+    if manifest is not None:
+        (d / "manifest.json").write_text(manifest)
+    with pytest.raises(ModelLoadError, match=message):
+        ModelSet(d)
+
+
+def test_entries_and_files_are_verified(tmp_path: Path) -> None:
+    d = make_set(tmp_path, {"a.bin": b"hello"}, {"bad": 5})
+    ms = ModelSet(d)
+    with pytest.raises(ModelLoadError, match="no 'missing' entry"):
+        ms.entry("missing")
+    with pytest.raises(ModelLoadError, match="no 'bad' entry"):
+        ms.entry("bad")
+    (d / "a.bin").write_bytes(b"HELLO")
+    with pytest.raises(ModelLoadError, match=r"sha256 mismatch .* modified or replaced"):
+        ms.read_entry(ms.entry("a"))
+    (d / "a.bin").unlink()
+    with pytest.raises(ModelLoadError, match="model file missing"):
+        ms.read_entry(ms.entry("a"))
+    with pytest.raises(ModelLoadError, match="sha256 mismatch"):
+        ms.read("manifest.json", None)
+
+
+@pytest.mark.parametrize("name", ["../x", "/etc/passwd", "a/../../x", "", None, 5, "a\\b", "a//b"])
+def test_file_names_must_stay_inside_the_set(tmp_path: Path, name: object) -> None:
+    ms = ModelSet(make_set(tmp_path, {"a.bin": b"x"}))
+    with pytest.raises(ModelLoadError, match=r"file|name"):
+        ms.read(name, "0" * 64)
+
+
+def test_a_symlink_out_of_the_set_is_refused(tmp_path: Path) -> None:
+    outside = tmp_path / "secret.bin"
+    outside.write_bytes(b"s")
+    d = make_set(tmp_path, {"a.bin": b"x"})
+    os.symlink(outside, d / "link.bin")
+    with pytest.raises(ModelLoadError, match="resolves outside the model set"):
+        ModelSet(d).read("link.bin", sha256_bytes(b"s"))
+
+
+def test_onnxruntime_refusal_is_a_model_load_error() -> None:
+    with pytest.raises(ModelLoadError, match=r"bad\.onnx: onnxruntime cannot load it"):
+        single_thread_session(b"not an onnx graph", "bad.onnx")
