@@ -31,6 +31,8 @@ from .errors import RtaError
 from .types import Assessment, Decision, Observation
 
 RECORD_VERSION = 2
+BUFFER_BYTES = 1 << 16  # the file's write buffer
+TIMER_JOIN_S = 1.0  # how long close() waits for the interval timer thread to end
 log = logging.getLogger("rta_sdk")
 
 _open_writers: weakref.WeakSet[RecordWriter] = weakref.WeakSet()
@@ -176,7 +178,7 @@ class RecordWriter:
                     Path(path),  # type: ignore[arg-type]
                     mode,
                     encoding="utf-8",
-                    buffering=1 << 16,
+                    buffering=BUFFER_BYTES,
                 )
             except OSError as exc:
                 raise RtaError(
@@ -185,8 +187,9 @@ class RecordWriter:
         else:
             self._fh = path  # type: ignore[assignment]
         self._every = flush == "every"
-        self._interval_s = flush_interval_ms / 1e3
-        self._clock = clock
+        # the interval timer runs on the host's time (``clock`` is accepted for symmetry
+        # with the arbiter, and unused: records must reach the disk in real time)
+        self.flush_interval_ms = flush_interval_ms
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self.count = 0
@@ -247,7 +250,7 @@ class RecordWriter:
             log.warning("decision records to %s are failing (%s)", self.name, self.error)
 
     def _flush_loop(self) -> None:
-        while not self._wake.wait(self._interval_s):
+        while not self._wake.wait(self.flush_interval_ms / 1e3):
             self.flush()
 
     # -- closing --------------------------------------------------------------------------
@@ -270,7 +273,7 @@ class RecordWriter:
                         self.pending = 0
         timer = self._timer
         if timer is not None and timer is not threading.current_thread():
-            timer.join(timeout=1.0)
+            timer.join(timeout=TIMER_JOIN_S)
 
     def __enter__(self) -> RecordWriter:
         return self

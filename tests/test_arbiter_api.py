@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 import warnings
 
@@ -190,3 +191,140 @@ def test_a_check_that_returns_unknown_or_garbage_is_a_check_fault() -> None:
     )
     d = a.step(Observation(0.0, 1.0, NOMINAL))
     assert d.reason is Reason.CHECK_FAILED and d.detail == "c: too close" and not d.fault
+
+
+class Scripted:
+    """A planner whose answers, clock use and received budgets are scripted."""
+
+    def __init__(self, answers: list[object], clock: FakeClock, cost_ms: float = 0.0) -> None:
+        self.answers = answers
+        self.clock = clock
+        self.cost_ms = cost_ms
+        self.budgets: list[float] = []
+
+    def reset(self, root: object, candidates: object) -> None:
+        return None
+
+    def think(self, budget_ms: float) -> object:
+        self.budgets.append(budget_ms)
+        self.clock.advance(self.cost_ms / 1e3)
+        return self.answers.pop(0) if self.answers else PlannerAdvice(None, False)
+
+
+def scripted(answers: list[object], cost_ms: float = 0.0, **planning: float):
+    clock = FakeClock()
+    p = Scripted(answers, clock, cost_ms)
+    c = cfg(
+        strategy="dynamic-simplex",
+        switching={"initial_controller": "safety"},
+        planning={"slice_ms": 1.0, **planning},
+    )
+    return Arbiter(c, clock=clock, planner=p), p
+
+
+def test_budgets_reach_the_planner_and_unfinished_advice_is_in_the_decision() -> None:
+    a, p = scripted([PlannerAdvice(None, False, iterations=3)])
+    d = a.step(Observation(0.0, 1.0, NOMINAL))
+    assert p.budgets == [1.0] and d.reason is Reason.PLANNING
+    assert d.planner == PlannerAdvice(None, False, iterations=3)
+    adv = a.think(7.5)
+    assert p.budgets == [1.0, 7.5] and adv == PlannerAdvice(None, False)
+
+
+def test_an_answer_for_the_controller_in_charge_keeps_it_without_fault() -> None:
+    a, _ = scripted([PlannerAdvice(1, True)])  # 1 is the safety controller, in charge
+    d = a.step(Observation(0.0, 1.0, NOMINAL))
+    assert d.reason is Reason.PLANNER_KEEP and not d.fault and d.planner == PlannerAdvice(1, True)
+    assert a.planning is False and a.think(5.0) is None  # nothing left to plan
+
+
+def test_a_finished_answer_starts_the_handover_in_the_same_decision() -> None:
+    a, _ = scripted([PlannerAdvice(0, True, iterations=9)])
+    d = a.step(Observation(0.0, 1.0, NOMINAL))
+    assert d.reason is Reason.REVERSE_REQUESTED and d.shadow == "performant"
+    assert d.control_action is not None and d.control_action.speed_cap_mps == 10.0
+    assert d.planner is not None and d.planner.iterations == 9 and d.controller == "safety"
+    assert d.t_s == 0.0
+
+
+@pytest.mark.parametrize("cost_ms, fault", [(100.0, False), (100.5, True)])
+def test_a_slice_overrun_beyond_its_limit_is_a_planner_fault(cost_ms: float, fault: bool) -> None:
+    # limit = max(10 x slice, limits.plugin_call_ms) = max(10 ms, 100 ms)
+    a, _ = scripted([PlannerAdvice(None, False)], cost_ms=cost_ms)
+    d = a.step(Observation(0.0, 1.0, NOMINAL))
+    assert d.fault is fault
+    if fault:
+        assert d.reason is Reason.PLANNER_FAULT and d.detail == "think(1 ms) took 100.5 ms"
+
+
+def test_planner_fault_details_name_the_problem() -> None:
+    a, _ = scripted([None])
+    d = a.step(Observation(0.0, 1.0, NOMINAL))
+    assert d.detail == "think: returned NoneType, not PlannerAdvice"
+
+    class Raising(Scripted):
+        def think(self, budget_ms: float) -> object:
+            raise RuntimeError("boom")
+
+    clock = FakeClock()
+    c = cfg(strategy="dynamic-simplex", switching={"initial_controller": "safety"})
+    b = Arbiter(c, clock=clock, planner=Raising([], clock))
+    assert b.step(Observation(0.0, 1.0, NOMINAL)).detail == "think: RuntimeError: boom"
+
+
+def test_time_before_the_first_accepted_observation_is_the_clock() -> None:
+    clock = FakeClock(start_ns=5_000_000_000)
+    a = Arbiter(cfg(strategy="simplex"), clock=clock)
+    d = a.step(Observation(math.nan, 1.0, NOMINAL))
+    assert d.t_s == 5.0 and d.fault
+
+
+def test_think_refuses_a_non_positive_budget_with_its_message(caplog) -> None:
+    b = planning_arbiter()
+    b.step(Observation(0.0, 1.0, NOMINAL))
+    with caplog.at_level("WARNING", logger="rta_sdk"):
+        assert b.think(-1.0) is None
+    assert "think(-1.0): budget_ms must be > 0" in caplog.text
+
+
+def test_records_name_the_model_only_when_it_has_a_string_digest() -> None:
+    from rta_sdk.types import Scores
+
+    class Sur:
+        n_controllers = 2
+
+        def __init__(self, digest: object) -> None:
+            if digest is not None:
+                self.digest = digest
+
+        def score(self, features: object) -> object:
+            return (Scores(0.5, 0.1), Scores(0.4, 0.01))
+
+    for digest, want in (("abc", "abc"), (7, None), (None, None)):
+        buf = io.StringIO()
+        a = Arbiter(
+            cfg(strategy="simplex"),
+            clock=FakeClock(),
+            surrogate=Sur(digest),  # type: ignore[arg-type]
+            records=RecordWriter(buf),
+        )
+        a.step(Observation(0.0, 1.0, NOMINAL))
+        assert json.loads(buf.getvalue().splitlines()[0])["model"] == want
+
+
+def test_a_failed_close_adds_to_earlier_record_failures(caplog) -> None:
+    class Broken(RecordWriter):
+        def write(self, record: object) -> None:  # type: ignore[override]
+            raise OSError("disk full")
+
+        def close(self) -> None:
+            raise OSError("disk full")
+
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), records=Broken(io.StringIO()))
+    a._own_records = True
+    a.step(Observation(0.0, 1.0, NOMINAL))
+    assert a.fault_counts["record-write-failed"] == 1
+    with caplog.at_level("WARNING", logger="rta_sdk"):
+        a.close()
+    assert a.fault_counts["record-write-failed"] == 2
+    assert "a decision record could not be written: disk full" in caplog.text

@@ -324,3 +324,95 @@ def test_interpreter_exit_closes_open_writers(tmp_path: Path) -> None:
     w.write({"a": 1})
     records._close_all()
     assert w.closed and list(read_records(tmp_path / "r.jsonl")) == [{"a": 1}]
+
+
+def test_writer_defaults_names_and_messages(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    w = RecordWriter(p)
+    assert w.name == str(p) and w.closed is False and w.flush_interval_ms == 1000.0
+    assert w._timer is None  # "every": no timer thread
+    w.close()
+    assert RecordWriter(io.StringIO()).name == "<stream>"
+
+    class Named(io.StringIO):
+        name = "bus.jsonl"
+
+    assert RecordWriter(Named()).name == "bus.jsonl"
+    for kwargs, message in (
+        ({"flush": "sometimes"}, "^flush must be 'every' or 'interval'$"),
+        ({"flush_interval_ms": 0.0}, "^flush_interval_ms must be > 0$"),
+        ({"mode": "x"}, r"^mode must be 'a' \(append\) or 'w' \(truncate\)$"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            RecordWriter(io.StringIO(), **kwargs)  # type: ignore[arg-type]
+    with pytest.raises(
+        RtaError,
+        match=r"^/nonexistent-dir/r\.jsonl: cannot open the records "
+        r"file \(No such file or directory\)$",
+    ):
+        RecordWriter("/nonexistent-dir/r.jsonl")
+
+
+def test_pending_counts_every_buffered_record_and_the_file_is_ascii(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    w = RecordWriter(p, flush="interval", flush_interval_ms=60_000.0)
+    for i in range(3):
+        w.write({"i": i, "note": "Fahrbahn nass, 5 °C"})
+    assert (w.pending, w.count) == (3, 0)
+    w.close()
+    assert (w.pending, w.count) == (0, 3)
+    assert b"5 \\u00b0C" in p.read_bytes() and p.read_bytes().isascii()  # json escapes it
+    assert next(read_records(p))["note"] == "Fahrbahn nass, 5 °C"
+
+
+def test_clean_limits_depth_and_repr_exactly() -> None:
+    def nest(depth: int) -> list:
+        v: list = []
+        for _ in range(depth):
+            v = [v]
+        return v
+
+    def depth_of(v: object) -> int:
+        d = 0
+        while isinstance(v, list) and v:
+            v, d = v[0], d + 1
+        return d
+
+    assert depth_of(clean(nest(17))) == 17  # 17 levels below the top are kept
+    cut = clean(nest(30))
+    assert depth_of(cut) == 17
+    deep = cut
+    for _ in range(17):
+        deep = deep[0]
+    assert deep == "<nested too deeply>"
+
+    class Long:
+        def __repr__(self) -> str:
+            return "x" * 500
+
+    assert clean(Long()) == "x" * 200
+    from rta_sdk.types import Reason
+
+    assert clean(Reason.KEEP) == "keep" and clean((1, 2.5)) == [1, 2.5]
+
+
+def test_torn_last_line_warning_names_file_line_and_cause(tmp_path: Path, caplog) -> None:
+    p = tmp_path / "r.jsonl"
+    p.write_text('{"a": 1}\n{"b": ')
+    with caplog.at_level("WARNING", logger="rta_sdk"):
+        assert list(read_records(p)) == [{"a": 1}]
+    assert f"{p}:2: torn last record skipped (Expecting value)" in caplog.text
+
+
+def test_a_failing_close_records_why(tmp_path: Path) -> None:
+    class Failing(io.StringIO):
+        def flush(self) -> None:
+            raise OSError(5, "I/O error")
+
+    w = RecordWriter(tmp_path / "r.jsonl", flush="interval", flush_interval_ms=60_000.0)
+    w.write({"a": 1})
+    w._fh.close()
+    w._fh = Failing()
+    w._own = False
+    w.close()
+    assert w.error == "OSError: [Errno 5] I/O error" and w.failed == 1
