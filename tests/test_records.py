@@ -70,7 +70,7 @@ def test_interval_flush_is_driven_by_time(tmp_path: Path) -> None:
     w = RecordWriter(p, flush="interval", flush_interval_ms=50.0)
     w.write({"one": 1})
     deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline and not p.read_text():
+    while time.monotonic() < deadline and w.count == 0:
         time.sleep(0.02)
     assert p.read_text() == '{"one":1}\n' and w.count == 1  # flushed while still open
     w.close()
