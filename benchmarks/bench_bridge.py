@@ -1,17 +1,28 @@
-"""Bridge latency and soak over loopback, with a bare Zenoh relay measured in the same run.
+"""Bridge latency over loopback against a bare Zenoh relay with the same QoS, in the same run.
 
-Latency: the vehicle publishes an observation; we time until the bridge's output (triggered
-by that observation) arrives, against a bare relay process that subscribes to the same key
-and republishes (no arbiter). Soak: a 1 kHz observation stream for --soak seconds with
-commands at 1 kHz; every output checked for its command age; the bridge's RSS before/after.
+Two paths, each measured ping-pong (one message in flight, so queueing does not count):
 
-    python benchmarks/bench_bridge.py [--n 2000] [--soak 60]
+- observation in -> output out: the vehicle publishes an observation, we time until the
+  output that carries its ``obs_seq`` arrives;
+- command in -> output out: the controller in charge publishes a command, we time until the
+  output that carries it (``source_seq``) arrives.
+
+The bare relay is a router process that subscribes to the same keys, decodes each message
+as JSON and publishes a small JSON reply on the output key with the bridge's publisher QoS
+(express, priority REAL_TIME, congestion BLOCK): everything the bridge does except its own
+work. Both run the same client loop (commands of both controllers before each observation).
+The bridge runs the DEFAULT arbiter configuration (dynamic-simplex, shipped ONNX surrogate and
+planner). Relay and bridge alternate, ``--reps`` times; medians of the per-repetition ratios
+are the result. The machine's load average is printed with the figures.
+
+    python benchmarks/bench_bridge.py [--n 2000] [--reps 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -23,172 +34,214 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, write_config
+from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, status
 
 RELAY = r"""
-import json, sys, time, zenoh
+import json, sys, zenoh
 port = int(sys.argv[1])
-c = zenoh.Config(); c.insert_json5("mode", '"router"'); c.insert_json5("scouting/multicast/enabled", "false")
+c = zenoh.Config(); c.insert_json5("mode", '"router"')
+c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
 s = zenoh.open(c)
 pub = s.declare_publisher("rta/actuator/command", encoding=zenoh.Encoding.APPLICATION_JSON,
                           congestion_control=zenoh.CongestionControl.BLOCK,
                           priority=zenoh.Priority.REAL_TIME, express=True)
-def on(sample):
+def on_obs(sample):
     obj = json.loads(sample.payload.to_bytes())
-    pub.put(json.dumps({"v": 1, "seq": obj["seq"], "trigger": "observation"}).encode())
-sub = s.declare_subscriber("rta/vehicle/observation", on)
-print("relay ready", flush=True)
+    pub.put(json.dumps({"v": 1, "obs_seq": obj["seq"], "trigger": "observation"}).encode())
+def on_cmd(sample):
+    obj = json.loads(sample.payload.to_bytes())
+    if obj["controller"] == "performant":
+        pub.put(json.dumps({"v": 1, "source_seq": obj["seq"], "trigger": "command",
+                            "command": obj["command"]}).encode())
+subs = [s.declare_subscriber("rta/vehicle/observation", on_obs),
+        s.declare_subscriber("rta/controller/**", on_cmd)]
+print("rta bridge: relay ready", flush=True)
 sys.stdin.read()
-sub.undeclare()
+for x in subs: x.undeclare()
 s.close()
 """
 
 
-def rss_kb(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    return -1
-
-
-def measure(port: int, n: int, with_cmd: bool) -> np.ndarray:
-    veh, out = client(port), client(port)
-    ctl = client(port) if with_cmd else None
-    lat: list[float] = []
-    pending: dict[int, float] = {}
-    ev = threading.Event()
-
-    def on_out(sample) -> None:
-        m = json.loads(sample.payload.to_bytes())
-        if m.get("trigger") == "observation" and pending:
-            t = pending.pop(next(iter(pending)))
-            lat.append((time.perf_counter() - t) * 1e6)
-        ev.set()
-
-    sub = out.declare_subscriber("rta/actuator/command", on_out)
-    import zenoh
-
-    vpub = veh.declare_publisher(
-        "rta/vehicle/observation", express=True, priority=zenoh.Priority.REAL_TIME
-    )
-    cp = (
-        None
-        if ctl is None
-        else {
-            c: ctl.declare_publisher(f"rta/controller/{c}/command", express=True)
-            for c in ("performant", "safety")
-        }
-    )
-    time.sleep(0.5)
-    for i in range(n):
-        if cp is not None:
-            cp["performant"].put(cmd_msg("performant", i))
-            cp["safety"].put(cmd_msg("safety", i))
-            time.sleep(0.001)
-        ev.clear()
-        pending.clear()
-        pending[i] = time.perf_counter()
-        vpub.put(obs_msg(i, i * 0.005))
-        ev.wait(0.05)
-        time.sleep(0.003)
-    sub.undeclare()
-    vpub.undeclare()
-    for p in (cp or {}).values():
-        p.undeclare()
-    for s in (veh, out, ctl):
-        if s is not None:
-            s.close()
-    return np.asarray(lat[50:])
-
-
-def soak(port: int, seconds: float, max_age_ms: float) -> dict[str, float]:
-    veh, ctl, out = client(port), client(port), client(port)
-    ages: list[float] = []
-    outs = [0]
-
-    def on_out(sample) -> None:
-        m = json.loads(sample.payload.to_bytes())
-        outs[0] += 1
-        if not m["fallback"] and "sent_ns" in m["command"]:
-            ages.append((time.time_ns() - int(m["command"]["sent_ns"])) / 1e6)
-
-    sub = out.declare_subscriber("rta/actuator/command", on_out)
-    time.sleep(0.3)
-    t0 = time.perf_counter()
-    i = 0
-    sent = 0
-    while (el := time.perf_counter() - t0) < seconds:
-        ctl.put(
-            "rta/controller/performant/command", cmd_msg("performant", i, sent_ns=time.time_ns())
-        )
-        ctl.put("rta/controller/safety/command", cmd_msg("safety", i, sent_ns=time.time_ns()))
-        veh.put("rta/vehicle/observation", obs_msg(i, el))
-        sent += 1
-        i += 1
-        nxt = t0 + i * 0.001
-        while time.perf_counter() < nxt:
-            pass
-    time.sleep(0.5)
-    sub.undeclare()
-    for s in (veh, ctl, out):
-        s.close()
-    a = np.asarray(ages)
-    return {
-        "observations_sent": sent,
-        "outputs": outs[0],
-        "rate_hz": sent / seconds,
-        "command_age_p50_ms": float(np.percentile(a, 50)),
-        "command_age_p99_ms": float(np.percentile(a, 99)),
-        "command_age_max_ms": float(a.max()),
-        "late_beyond_budget": int((a > max_age_ms).sum()),
-    }
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=2000)
-    ap.add_argument("--soak", type=float, default=60.0)
-    args = ap.parse_args()
-    port = free_port()
-    relay = subprocess.Popen(
+def start_relay(port: int) -> subprocess.Popen[str]:
+    p = subprocess.Popen(
         [sys.executable, "-c", RELAY, str(port)],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
-    assert relay.stdout is not None
-    relay.stdout.readline()
-    bare = measure(port, args.n, with_cmd=False)
-    relay.stdin.close()  # type: ignore[union-attr]
+    assert p.stdout is not None
+    p.stdout.readline()
+    return p
+
+
+def stop_relay(p: subprocess.Popen[str]) -> None:
+    assert p.stdin is not None
+    p.stdin.close()
     try:
-        relay.wait(timeout=10)
+        p.wait(timeout=10)
     except subprocess.TimeoutExpired:
-        relay.kill()
-    tmp = Path(tempfile.mkdtemp())
-    port = free_port()
-    cfg = write_config(tmp, port, arbiter='strategy = "simplex"\n[surrogate]\nkind = "table"\n')
-    b = start_bridge(cfg)
+        p.kill()
+
+
+class Client:
+    """Vehicle, two controllers and an actuator, each its own session, on one port."""
+
+    def __init__(self, port: int) -> None:
+        import zenoh
+
+        self.sessions = [client(port) for _ in range(4)]
+        veh, ctl, ctl2, act = self.sessions
+        qos = {"express": True, "priority": zenoh.Priority.REAL_TIME}
+        self.obs = veh.declare_publisher("rta/vehicle/observation", **qos)
+        self.cmd = {
+            "performant": ctl.declare_publisher("rta/controller/performant/command", **qos),
+            "safety": ctl2.declare_publisher("rta/controller/safety/command", **qos),
+        }
+        self.want: tuple[str, int] | None = None
+        self.t_sent = 0.0
+        self.lat_us = 0.0
+        self.last: dict = {}
+        self.ev = threading.Event()
+        self.sub = act.declare_subscriber("rta/actuator/command", self._on_out)
+        self.status_session = veh
+        time.sleep(0.5)
+
+    def _on_out(self, sample) -> None:
+        t = time.perf_counter()
+        m = json.loads(sample.payload.to_bytes())
+        self.last = m
+        w = self.want
+        if w is None:
+            return
+        field = "obs_seq" if w[0] == "observation" else "source_seq"
+        if m.get("trigger") == w[0] and m.get(field) == w[1]:
+            self.lat_us = (t - self.t_sent) * 1e6
+            self.want = None
+            self.ev.set()
+
+    def ping(self, path: str, i: int) -> float | None:
+        """One round: commands and an observation; the one of ``path`` is timed."""
+        self.ev.clear()
+        if path == "observation":
+            self.cmd["performant"].put(cmd_msg("performant", i))
+            self.cmd["safety"].put(cmd_msg("safety", i))
+            time.sleep(0.001)
+            self.want = ("observation", i)
+            self.t_sent = time.perf_counter()
+            self.obs.put(obs_msg(i, 0.0, speed=3.0))
+        else:
+            self.obs.put(obs_msg(i, 0.0, speed=3.0))
+            self.cmd["safety"].put(cmd_msg("safety", i))
+            time.sleep(0.001)
+            self.want = ("command", i)
+            self.t_sent = time.perf_counter()
+            self.cmd["performant"].put(cmd_msg("performant", i))
+        ok = self.ev.wait(0.1)
+        self.want = None
+        time.sleep(0.002)
+        return self.lat_us if ok else None
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.obs.undeclare()
+        for p in self.cmd.values():
+            p.undeclare()
+        for s in self.sessions:
+            s.close()
+
+
+def run_paths(port: int, n: int, is_bridge: bool) -> dict[str, np.ndarray]:
+    c = Client(port)
+    seq = 0
     try:
-        lat = measure(port, args.n, with_cmd=True)
-        rss0 = rss_kb(b.pid)
-        sk = soak(port, args.soak, 100.0)
-        rss1 = rss_kb(b.pid)
+        # prime: the bridge starts on the safety controller and hands over to the performant
+        # one after the planner and the warm-up (1 s); the relay just warms up
+        end = time.monotonic() + 20
+        while time.monotonic() < end:
+            c.ping("observation", seq)
+            seq += 1
+            if seq > 200 and (not is_bridge or c.last.get("controller") == "performant"):
+                break
+        if is_bridge and c.last.get("controller") != "performant":
+            raise RuntimeError(f"the bridge never handed over: {status(c.status_session)}")
+        out = {}
+        for path in ("observation", "command"):
+            lat = []
+            lost = 0
+            for _ in range(n):
+                r = c.ping(path, seq)
+                seq += 1
+                if r is None:
+                    lost += 1
+                else:
+                    lat.append(r)
+            out[path] = np.asarray(lat)
+            out[path + ":lost"] = np.asarray([lost])
+        if is_bridge:
+            out["status"] = status(c.status_session)  # type: ignore[assignment]
+        return out
     finally:
-        b.send_signal(signal.SIGTERM)
-        b.wait(timeout=10)
-    print("| path | p50 us | p99 us | n |\n|---|---|---|---|")
-    print(
-        f"| bare zenoh relay (subscribe, republish) | {np.percentile(bare, 50):.0f} | {np.percentile(bare, 99):.0f} | {len(bare)} |"
-    )
-    print(
-        f"| rta bridge: observation in -> command out | {np.percentile(lat, 50):.0f} | {np.percentile(lat, 99):.0f} | {len(lat)} |"
-    )
-    print(
-        f"\nratio p50 {np.percentile(lat, 50) / np.percentile(bare, 50):.2f}, p99 {np.percentile(lat, 99) / np.percentile(bare, 99):.2f}"
-    )
-    print(f"\nsoak: {json.dumps(sk)}")
-    print(f"bridge RSS before soak {rss0 / 1024:.1f} MiB, after {rss1 / 1024:.1f} MiB")
+        c.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000, help="pings per path and repetition")
+    ap.add_argument("--reps", type=int, default=3)
+    args = ap.parse_args()
+    load0 = os.getloadavg()
+    rows = []
+    tmp = Path(tempfile.mkdtemp())
+    for rep in range(args.reps):
+        port = free_port()
+        relay = start_relay(port)
+        try:
+            bare = run_paths(port, args.n, is_bridge=False)
+        finally:
+            stop_relay(relay)
+        port = free_port()
+        cfg = tmp / f"rep{rep}"
+        cfg.mkdir()
+        from zenoh_helpers import write_config
+
+        # the default arbiter configuration: an empty arbiter TOML
+        b = start_bridge(write_config(cfg, port, arbiter="# defaults\n"))
+        try:
+            br = run_paths(port, args.n, is_bridge=True)
+        finally:
+            b.send_signal(signal.SIGTERM)
+            b.wait(timeout=10)
+        row = {"rep": rep + 1, "loadavg_1min": os.getloadavg()[0]}
+        for path in ("observation", "command"):
+            for q in (50, 99):
+                r = float(np.percentile(bare[path], q))
+                x = float(np.percentile(br[path], q))
+                row[f"{path}_relay_p{q}_us"] = r
+                row[f"{path}_bridge_p{q}_us"] = x
+                row[f"{path}_ratio_p{q}"] = x / r
+            row[f"{path}_lost"] = int(bare[path + ":lost"][0]) + int(br[path + ":lost"][0])
+        st = br["status"]
+        row["bridge_rejected"] = st["rejected"]  # type: ignore[index]
+        row["bridge_dropped"] = st["dropped"]  # type: ignore[index]
+        row["bridge_processing_us"] = st["processing_us"]  # type: ignore[index]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    print(f"\nloadavg before {load0}, after {os.getloadavg()}; n = {args.n} per path and rep")
+    print("\n| path | relay p50 us | bridge p50 us | ratio p50 | relay p99 us | bridge p99 us "
+          "| ratio p99 |\n|---|---|---|---|---|---|---|")
+    for path, label in (("observation", "observation in -> output"),
+                        ("command", "command in -> output")):
+        def med(k: str) -> float:
+            return float(np.median([r[f"{path}_{k}"] for r in rows]))
+
+        print(f"| {label} | {med('relay_p50_us'):.0f} | {med('bridge_p50_us'):.0f} "
+              f"| {med('ratio_p50'):.2f} | {med('relay_p99_us'):.0f} | "
+              f"{med('bridge_p99_us'):.0f} | {med('ratio_p99'):.2f} |")
+    print("\n(medians over the repetitions; ratios per repetition: "
+          + "; ".join(f"obs {r['observation_ratio_p50']:.2f}/{r['observation_ratio_p99']:.2f}, "
+                      f"cmd {r['command_ratio_p50']:.2f}/{r['command_ratio_p99']:.2f}"
+                      for r in rows) + ")")
 
 
 if __name__ == "__main__":

@@ -1,34 +1,31 @@
-"""The bridge daemon: Zenoh in, the real arbiter, Zenoh out.
+"""The bridge daemon: Zenoh in, :class:`~.core.BridgeCore` (the real arbiter), Zenoh out.
 
-Threads: Zenoh delivers samples on its own threads into bounded, latest-wins buffers (one per
-input key); one worker thread owns the arbiter and does everything else, so the arbiter is
-never shared. The worker wakes on every input and at ``limits.rate_hz``.
-
-Forwarding rules (docs/bridge.md): the output only ever carries the command of the controller
-the arbiter names in ``Decision.controller`` (during a handover: still the outgoing one); a
-command older than ``command_max_age_ms`` is never forwarded; a missing or stale observation,
-or stale commands of the controller in charge, fail closed to the safety controller; if the
-safety controller's own commands are stale the configured fallback is published instead and
-the status says so.
+Zenoh calls the subscribers' callbacks on its own threads; each hands the raw bytes to the
+core, which processes them on that thread when the arbiter is free (docs/bridge.md, and
+:mod:`.core` for the threading). One worker thread ticks when no observation comes, picks up
+what arrived while the arbiter was busy, and publishes the status.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import signal
 import sys
 import threading
-import time
-from collections import Counter, deque
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import IO, Any
 
-from rta_sdk import Arbiter, Decision, RtaConfig, RtaError, load_config
-from rta_sdk.config import InputConfig
+from rta_sdk import RtaConfig, RtaError, load_config
 from rta_sdk.records import RecordWriter
 
 from .config import BridgeConfig
-from .wire import Command, WireError, encode, parse_command, parse_observation
+from .core import OBSERVATION, BridgeCore
+from .wire import encode
+
+# a controller id is one chunk of a key expression
+_ID = re.compile(r"[A-Za-z0-9_\-]{1,64}")
 
 
 class BridgeError(RtaError):
@@ -36,23 +33,27 @@ class BridgeError(RtaError):
 
 
 class _Publish:
-    """A file-like sink that publishes each decision record line on a key, and also writes
-    it to a file when one is given."""
+    """A file-like sink for the record writer: each decision record line is published on
+    the records key and, when a file is given, appended to it."""
 
-    def __init__(self, pub: Any, file: Any | None = None) -> None:
+    def __init__(self, pub: Any, file: IO[str] | None = None) -> None:
         self._pub = pub
         self._file = file
+        self.failed = 0
 
     def write(self, text: str) -> int:
-        for line in text.splitlines():
-            if line:
-                self._pub.put(line.encode())
         if self._file is not None:
             self._file.write(text)
+        for line in text.splitlines():
+            if line:
+                try:
+                    self._pub.put(line.encode())
+                except Exception:  # a closed session must not lose the file's copy
+                    self.failed += 1
         return len(text)
 
     def flush(self) -> None:
-        if self._file is not None:
+        if self._file is not None and not self._file.closed:
             self._file.flush()
 
 
@@ -81,50 +82,36 @@ def zenoh_config(cfg: BridgeConfig) -> Any:
     return c
 
 
+def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
+    if not cfg.arbiter.config:
+        return load_config()
+    p = Path(cfg.arbiter.config)
+    return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
+
+
 class Bridge:
+    """The daemon: ``open()``, ``run()`` until ``stop`` is set, ``close()``; or a context
+    manager around ``open``/``close`` with ``start()`` running the worker in a thread."""
+
     def __init__(self, cfg: BridgeConfig, arbiter_cfg: RtaConfig | None = None) -> None:
         self.cfg = cfg
-        base = arbiter_cfg
-        if base is None:
-            if cfg.arbiter.config:
-                p = Path(cfg.arbiter.config)
-                base = load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
-            else:
-                base = load_config()
-        import dataclasses
-
-        lim = cfg.limits
-        inputs = [
-            InputConfig("observation", lim.observation_max_age_ms, True),
-        ]
-        self.arbiter_cfg = dataclasses.replace(
-            base, monitors=dataclasses.replace(base.monitors, inputs=inputs)
-        )
-        self.controllers = [c.id for c in self.arbiter_cfg.controllers]
-        self.safety = self.controllers[-1]
-        self.rejected: Counter[str] = Counter()
-        self.counts: Counter[str] = Counter()
-        self._lock = threading.Lock()
-        self._obs_buf: deque[tuple[float, bytes]] = deque(maxlen=lim.ring_size)
-        self._cmd_buf: dict[str, deque[tuple[float, bytes]]] = {
-            c: deque(maxlen=lim.ring_size) for c in self.controllers
-        }
-        self._wake = threading.Event()
+        self._base_cfg = arbiter_cfg if arbiter_cfg is not None else load_arbiter_config(cfg)
+        bad = [c.id for c in self._base_cfg.controllers if not _ID.fullmatch(c.id)]
+        if bad:
+            raise BridgeError(
+                f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
+            )
+        self.controllers = [c.id for c in self._base_cfg.controllers]
         self.stop = threading.Event()
-        self._latest_cmd: dict[str, tuple[float, Command]] = {}
-        self._last_cmd_seq: dict[str, int] = {}
-        self._obs: dict[str, Any] | None = None
-        self._obs_rx = 0.0
-        self._obs_seq = -1
-        self._out_seq = 0
-        self.decision: Decision | None = None
-        self.fallback_active = False
-        self._t0 = time.monotonic()
+        self._wake = threading.Event()
         self._session: Any = None
         self._entities: list[Any] = []
-        self.arbiter: Arbiter | None = None
-        self._file: Any = None
-        self.started_ns = time.time_ns()
+        self._token: Any = None
+        self._file: IO[str] | None = None
+        self._records: RecordWriter | None = None
+        self._sink: _Publish | None = None
+        self._thread: threading.Thread | None = None
+        self.core: BridgeCore | None = None
 
     # -- zenoh side --------------------------------------------------------------------
     def open(self) -> None:
@@ -142,25 +129,7 @@ class Bridge:
                 where += f" connect to {z.connect}"
             raise BridgeError(f"cannot open the zenoh session ({where.strip()}): {exc}") from exc
         s = self._session
-        lim = self.cfg.limits
-
-        def on_obs(sample: Any) -> None:
-            data = sample.payload.to_bytes()
-            with self._lock:
-                self._obs_buf.append((time.monotonic(), data))
-            self._wake.set()
-
-        self._entities.append(s.declare_subscriber(k.observation, on_obs))
-        for c in self.controllers:
-
-            def on_cmd(sample: Any, c: str = c) -> None:
-                data = sample.payload.to_bytes()
-                with self._lock:
-                    self._cmd_buf[c].append((time.monotonic(), data))
-                self._wake.set()
-
-            self._entities.append(s.declare_subscriber(f"{k.command_prefix}/{c}/command", on_cmd))
-        self._out = s.declare_publisher(
+        out = s.declare_publisher(
             k.output,
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -169,191 +138,144 @@ class Bridge:
         )
         self._status_pub = s.declare_publisher(k.status, encoding=zenoh.Encoding.APPLICATION_JSON)
         rec_pub = s.declare_publisher(k.records, encoding=zenoh.Encoding.APPLICATION_JSON)
-        self._entities += [self._out, self._status_pub, rec_pub]
+        self._entities += [out, self._status_pub, rec_pub]
+        if self.cfg.arbiter.records_path:
+            p = Path(self.cfg.arbiter.records_path)
+            p = p if p.is_absolute() else Path(self.cfg.base_dir) / p
+            try:
+                self._file = open(p, "a", encoding="utf-8")
+            except OSError as exc:
+                raise BridgeError(f"{p}: cannot open the records file ({exc})") from exc
+        self._sink = _Publish(rec_pub, self._file)
+        self._records = RecordWriter(self._sink)  # type: ignore[arg-type]
+        core = BridgeCore(self.cfg, self._base_cfg, out.put, records=self._records)
+        core.wake = self._wake.set
+        self.core = core
+        max_bytes = self.cfg.limits.max_payload_bytes
+
+        def on_obs(sample: Any) -> None:
+            payload = sample.payload
+            n = len(payload)
+            if n > max_bytes:  # never copied out of the transport
+                core.offer_oversized(OBSERVATION, n)
+                return
+            core.offer_observation(payload.to_bytes())
+
+        prefix = k.command_prefix.rstrip("/") + "/"
+        known = {f"{prefix}{c}/command": c for c in self.controllers}
+
+        def on_cmd(sample: Any) -> None:
+            key = str(sample.key_expr)
+            c = known.get(key)
+            if c is None:
+                core.offer_unknown(key)
+                return
+            payload = sample.payload
+            n = len(payload)
+            if n > max_bytes:
+                core.offer_oversized(c, n)
+                return
+            core.offer_command(c, payload.to_bytes())
+
+        self._entities.append(s.declare_subscriber(k.observation, on_obs))
+        # one subscription for the whole prefix: commands of every controller, and anything
+        # else published there is counted as an unknown key rather than silently unseen
+        self._entities.append(s.declare_subscriber(f"{prefix}**", on_cmd))
         self._entities.append(s.declare_queryable(k.status, self._on_query))
         self._token = s.liveliness().declare_token(k.liveliness)
-        if self.cfg.arbiter.records_path:
-            try:
-                self._file = open(self.cfg.arbiter.records_path, "a", encoding="utf-8")
-            except OSError as exc:
-                raise BridgeError(f"{self.cfg.arbiter.records_path}: cannot open ({exc})") from exc
-        records = RecordWriter(_Publish(rec_pub, self._file))  # type: ignore[arg-type]
-        self.arbiter = Arbiter(self.arbiter_cfg, records=records)
-        _ = lim
 
     def _on_query(self, query: Any) -> None:
-        query.reply(self.cfg.keys.status, json.dumps(self.status()).encode())
+        try:
+            query.reply(self.cfg.keys.status, self.status_bytes())
+        except Exception:  # a query that went away; nothing to answer
+            return
 
-    def status(self) -> dict[str, Any]:
-        d = self.decision
-        now = time.monotonic()
-        return {
-            "v": 1,
-            "controller": d.controller if d else None,
-            "forward": d.controller if d else None,
-            "reason": d.reason.value if d else None,
-            "switches": d.switches if d else 0,
-            "fallback_active": self.fallback_active,
-            "observation_age_ms": (now - self._obs_rx) * 1e3 if self._obs is not None else None,
-            "command_age_ms": {c: (now - rx) * 1e3 for c, (rx, _) in self._latest_cmd.items()},
-            "rejected": dict(self.rejected),
-            "counts": dict(self.counts),
-            "faults": dict(self.arbiter.fault_counts) if self.arbiter else {},
-            "uptime_s": now - self._t0,
-        }
+    def status_bytes(self) -> bytes:
+        core = self.core
+        if core is None:
+            return encode({"controller": None, "reason": "not-started"})
+        st = core.status()
+        sink = self._sink
+        st["records_publish_failed"] = sink.failed if sink is not None else 0
+        return json.dumps(st, separators=(",", ":")).encode()
 
     # -- the worker --------------------------------------------------------------------
-    def _drain(self) -> tuple[bool, list[str]]:
-        lim = self.cfg.limits
-        with self._lock:
-            obs = list(self._obs_buf)
-            self._obs_buf.clear()
-            cmds = {c: list(b) for c, b in self._cmd_buf.items() if b}
-            for b in self._cmd_buf.values():
-                b.clear()
-        new_obs = False
-        for rx, data in obs:
-            try:
-                seq, o = parse_observation(data, lim.max_payload_bytes)
-            except WireError as exc:
-                self.rejected[f"observation:{exc.reason}"] += 1
-                continue
-            if seq <= self._obs_seq:
-                self.rejected["observation:out-of-order"] += 1
-                continue
-            self._obs_seq, self._obs, self._obs_rx, new_obs = seq, o, rx, True
-        new_cmd = []
-        for c, items in cmds.items():
-            for rx, data in items:
-                try:
-                    cmd = parse_command(data, lim.max_payload_bytes, c)
-                except WireError as exc:
-                    self.rejected[f"command:{exc.reason}"] += 1
-                    continue
-                if cmd.seq <= self._last_cmd_seq.get(c, -1):
-                    self.rejected["command:out-of-order"] += 1
-                    continue
-                self._last_cmd_seq[c] = cmd.seq
-                self._latest_cmd[c] = (rx, cmd)
-                new_cmd.append(c)
-        return new_obs, new_cmd
-
-    def _fresh_cmd(self, c: str, now: float) -> Command | None:
-        item = self._latest_cmd.get(c)
-        if item is None or (now - item[0]) * 1e3 > self.cfg.limits.command_max_age_ms:
-            return None
-        return item[1]
-
-    def _step(self, now: float) -> Decision:
-        arb = self.arbiter
-        assert arb is not None  # opened before the worker runs
-        if self._obs is None:
-            return arb.step({"t_s": now - self._t0})  # nothing received: fail closed
-        o = dict(self._obs)
-        age_s = now - self._obs_rx
-        # the arbiter runs on the bridge's monotonic clock: mixing the vehicle's clock with
-        # receive times could make time go backwards under transport jitter
-        o["t_s"] = now - self._t0
-        o["input_ages_ms"] = {"observation": age_s * 1e3}
-        mons = dict(o.get("monitors") or {})
-        # the controller in charge, and one warming up to take over, must be publishing:
-        # stale commands of either force the forward switch (and abort the handover)
-        d = self.decision
-        need = {arb.active} | ({d.shadow} if d is not None and d.shadow else set())
-        ok = all(self._fresh_cmd(c, now) is not None for c in need)
-        mons["active_commands"] = "OK" if ok else "CRITICAL"
-        o["monitors"] = mons
-        return arb.step(o)
-
-    def _publish(self, d: Decision, now: float, trigger: str) -> None:
-        cmd = self._fresh_cmd(d.controller, now)
-        if cmd is None:
-            if d.controller == self.safety:
-                self.fallback_active = True
-                self._out_seq += 1
-                self._out.put(
-                    encode(
-                        {
-                            "controller": None,
-                            "seq": self._out_seq,
-                            "stamp_ns": time.time_ns(),
-                            "fallback": True,
-                            "command": json.loads(self.cfg.fallback.payload),
-                            "trigger": trigger,
-                            "reason": d.reason.value,
-                        }
-                    )
-                )
-                self.counts["fallback"] += 1
-            else:
-                self.counts["no-fresh-command"] += 1
-            return
-        self.fallback_active = False
-        self._out_seq += 1
-        self._out.put(
-            encode(
-                {
-                    "controller": cmd.controller,
-                    "seq": self._out_seq,
-                    "source_seq": cmd.seq,
-                    "stamp_ns": time.time_ns(),
-                    "fallback": False,
-                    "command": cmd.command,
-                    "trigger": trigger,
-                    "reason": d.reason.value,
-                }
-            )
-        )
-        self.counts[f"forwarded:{cmd.controller}"] += 1
-
     def run(self) -> None:
-        lim = self.cfg.limits
-        period = 1.0 / lim.rate_hz
-        status_period = 1.0 / lim.status_hz
-        next_tick = time.monotonic()
-        next_status = next_tick
+        """Tick, pick up what arrived while the arbiter was busy, publish the status."""
+        core = self.core
+        if core is None:
+            raise BridgeError("Bridge.run() before open()")
+        clock = core.clock
+        status_period = int(1e9 / self.cfg.limits.status_hz)
+        next_status = clock.now_ns()
         while not self.stop.is_set():
-            self._wake.wait(timeout=max(0.0, next_tick - time.monotonic()))
+            try:
+                wait_ns = core.service()
+                now = clock.now_ns()
+                if now >= next_status:
+                    self._status_pub.put(self.status_bytes())
+                    next_status = now + status_period
+                wait_ns = min(wait_ns, max(0, next_status - now))
+            except Exception as exc:  # policy: the worker never dies; counted in the status
+                core.errors.append(f"worker: {type(exc).__name__}: {str(exc)[:200]}")
+                wait_ns = 1_000_000
+            self._wake.wait(timeout=wait_ns / 1e9)
             self._wake.clear()
-            new_obs, new_cmd = self._drain()
-            now = time.monotonic()
-            tick = now >= next_tick
-            if new_obs or tick or self.decision is None:
-                prev = self.decision.controller if self.decision else None
-                self.decision = self._step(now)
-                if new_obs or self.decision.controller != prev or tick:
-                    self._publish(self.decision, now, "observation" if new_obs else "tick")
-            elif self.decision is not None and self.decision.controller in new_cmd:
-                self._publish(self.decision, now, "command")
-            for c in new_cmd:
-                if self.decision is not None and c != self.decision.controller:
-                    self.counts[f"suppressed:{c}"] += 1
-            if tick:
-                next_tick = max(next_tick + period, now)
-            if now >= next_status:
-                self._status_pub.put(json.dumps(self.status()).encode())
-                next_status = now + status_period
+
+    def request_stop(self) -> None:
+        self.stop.set()
+        self._wake.set()
+
+    def start(self) -> None:
+        """Run the worker in a thread (for embedding and tests)."""
+        self._thread = threading.Thread(target=self.run, name="rta-bridge", daemon=True)
+        self._thread.start()
 
     def close(self) -> None:
+        """Stop the worker, flush and close the records, close the session. Idempotent."""
         self.stop.set()
-        if self.arbiter is not None:
-            self.arbiter.close()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+        if self.core is not None:
+            self.core.close()  # waits for a step in progress; later messages are ignored
+        if self._records is not None:
+            self._records.close()  # before its file: nothing is left to flush at exit
         if self._file is not None:
             self._file.close()
             self._file = None
         try:
-            if getattr(self, "_token", None) is not None:
+            if self._token is not None:
                 self._token.undeclare()
+                self._token = None
             for e in reversed(self._entities):
                 e.undeclare()
+            self._entities.clear()
         finally:
             if self._session is not None:
                 self._session.close()
                 self._session = None
 
+    def __enter__(self) -> Bridge:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
 
 def run_daemon(cfg: BridgeConfig) -> int:
-    b = Bridge(cfg)
+    try:
+        b = Bridge(cfg)
+    except RtaError as exc:
+        print(f"rta bridge: {exc}", file=sys.stderr)
+        return 2
     try:
         b.open()
     except BridgeError as exc:
@@ -362,8 +284,7 @@ def run_daemon(cfg: BridgeConfig) -> int:
         return 2
 
     def stop(signum: int, frame: Any) -> None:
-        b.stop.set()
-        b._wake.set()
+        b.request_stop()
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)

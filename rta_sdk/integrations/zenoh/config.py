@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,19 +34,27 @@ status = "rta/bridge/status"                  # published at status_hz, and a qu
 liveliness = "rta/bridge/alive"
 
 [limits]
-rate_hz = 50.0                   # the arbiter also steps at this rate without new input
+rate_hz = 50.0                   # with no observation for 1/rate_hz, the arbiter steps anyway
 observation_max_age_ms = 200.0   # older (or never received): fail closed to safety
 command_max_age_ms = 100.0       # an older command is never forwarded
-max_payload_bytes = 65536
-ring_size = 8                    # latest-wins buffer per input key
+max_payload_bytes = 65536        # larger messages are rejected before they are decoded
+max_depth = 16                   # deepest nesting of a command object
+ring_size = 8                    # bounded buffer per input key (oldest dropped, counted)
 status_hz = 5.0
+
+[observation]
+# the verdict names the vehicle may report in "monitors"; any other name is rejected
+# (the arbiter fails closed when a monitor it has seen goes missing, so one stray
+# message must not be able to add a name)
+monitors = ["occlusion"]
 
 [fallback]
 # published on the output key when the safety controller's own commands are stale
 payload = '{"type": "stop", "decel_mps2": 3.0}'
 
 [arbiter]
-config = ""                      # arbiter TOML (empty: the defaults)
+config = ""                      # arbiter TOML (empty: the defaults); an empty
+                                 # switching.initial_controller means the safety controller
 records_path = ""                # also write decision records to this file
 """
 
@@ -75,8 +84,14 @@ class LimitsConfig:
     observation_max_age_ms: float = 200.0
     command_max_age_ms: float = 100.0
     max_payload_bytes: int = 65536
+    max_depth: int = 16
     ring_size: int = 8
     status_hz: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class ObservationSection:
+    monitors: list[str] = field(default_factory=lambda: ["occlusion"])
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,9 +110,14 @@ class BridgeConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     keys: KeysConfig = field(default_factory=KeysConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    observation: ObservationSection = field(default_factory=ObservationSection)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     arbiter: ArbiterSection = field(default_factory=ArbiterSection)
     base_dir: str = "."
+
+
+def _no_constant(name: str) -> object:
+    raise ValueError(f"{name} is not a JSON number")
 
 
 def load_bridge_config(path: str | Path | None) -> BridgeConfig:
@@ -119,12 +139,17 @@ def load_bridge_config(path: str | Path | None) -> BridgeConfig:
         errs.append("limits.ring_size: must be >= 1")
     if lim.max_payload_bytes < 64:
         errs.append("limits.max_payload_bytes: must be >= 64")
-    import json
-
+    if lim.max_depth < 1:
+        errs.append("limits.max_depth: must be >= 1")
+    for i, name in enumerate(cfg.observation.monitors):
+        if not name or len(name) > 64:
+            errs.append(f"observation.monitors[{i}]: a name of 1-64 characters")
     try:
-        json.loads(cfg.fallback.payload)
-    except json.JSONDecodeError as exc:
-        errs.append(f"fallback.payload: not JSON ({exc.msg})")
+        fb = json.loads(cfg.fallback.payload, parse_constant=_no_constant)
+        if not isinstance(fb, dict):
+            errs.append("fallback.payload: must be a JSON object")
+    except ValueError as exc:
+        errs.append(f"fallback.payload: not JSON ({exc})")
     if errs:
         raise ConfigError(errs)
     return cfg

@@ -1,101 +1,406 @@
 """Wire format v1 (JSON, zenoh encoding application/json). Schemas in docs/bridge.md.
 
-Chosen by measurement (benchmarks/bench_wire.py): an observation is 354 bytes of JSON,
-6.7 us to encode and 9.7 us to decode in Python, 1 % of the 1 ms bridge budget; zenoh's
-own serializer is faster (1-2 us, 89 bytes) but positional and typed, so every client would
-need zenoh-ext and a schema in code. JSON is self-describing, versioned by a field, and
-writable from any language.
+Chosen by measurement (benchmarks/bench_wire.py): JSON is self-describing, versioned by a
+field and writable from any language; zenoh's own serializer is faster but positional and
+typed, so every client would need zenoh-ext and a schema in code.
+
+Every decoder here either returns a fully checked message or raises :class:`WireError`
+whose ``reason`` names the status counter it increments. Nothing a payload can contain
+(size, nesting depth, number size, encoding, types, values) makes a decoder raise anything
+else (the stdlib decoder this replaced died on a 5,000-digit integer, a ``ValueError``, and
+on 5,000 nested ``[``, a ``RecursionError``).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
-from typing import Any
+import sys
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+from rta_sdk import FeatureKind, FeatureSchema, MissingExtraError, RtaError, Verdict
+
+try:
+    import orjson
+except ImportError as exc:  # pragma: no cover - part of the zenoh extra
+    raise MissingExtraError("orjson", "zenoh") from exc
 
 VERSION = 1
+SEQ_LIMIT = 1 << 63  # seq, stamp_ns: non-negative integers below 2^63 (a signed 64-bit range)
+SESSION_MAX_CHARS = 64
+MAX_MONITORS = 32
+SEGMENT_LIMIT = 1 << 31
+
+OBSERVATION_FIELDS = frozenset(
+    {
+        "v",
+        "seq",
+        "stamp_ns",
+        "session",
+        "t_s",
+        "speed_mps",
+        "features",
+        "monitors",
+        "segment",
+        "segment_remaining_m",
+    }
+)
+COMMAND_FIELDS = frozenset({"v", "controller", "seq", "stamp_ns", "session", "command"})
+_VERDICTS = {v.name: v for v in Verdict}
+_FMAX = sys.float_info.max
 
 
-class WireError(ValueError):
+class WireError(RtaError, ValueError):
     """A rejected message; ``reason`` is the counter it increments in the status."""
 
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
+        self.detail = detail
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class ObservationMsg(NamedTuple):
+    """A checked observation. ``features`` are floats of the schema, in range; ``monitors``
+    verdicts by name; ``t_s`` the sender's clock (informational, may be None). A NamedTuple,
+    not a frozen dataclass: as immutable, and built in a seventh of the time on the hot path.
+    """
+
+    seq: int
+    stamp_ns: int
+    session: str | None
+    speed_mps: float
+    features: dict[str, float]
+    monitors: dict[str, Verdict]
+    t_s: float | None = None
+    segment: int | None = None
+    segment_remaining_m: float | None = None
+
+
+class CommandMsg(NamedTuple):
+    """A checked command. ``command_json`` is the command object re-encoded as compact,
+    strict JSON (what the output carries), so the hot path never encodes it again."""
+
     controller: str
     seq: int
     stamp_ns: int
-    command: dict[str, Any]
+    session: str | None
+    command_json: str
 
 
-def _finite_tree(x: Any, where: str) -> None:
-    if isinstance(x, float) and not math.isfinite(x):
-        raise WireError("nan", f"{where} is not finite")
-    if isinstance(x, dict):
-        for k, v in x.items():
-            _finite_tree(v, f"{where}.{k}")
-    elif isinstance(x, list):
-        for i, v in enumerate(x):
-            _finite_tree(v, f"{where}[{i}]")
+# one JSON encoder for the non-hot-path messages (json.dumps with arguments builds one per call)
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def _load(payload: bytes, max_bytes: int) -> dict[str, Any]:
     if len(payload) > max_bytes:
         raise WireError("oversized", f"{len(payload)} bytes > {max_bytes}")
     try:
-        obj = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise WireError("malformed", str(exc)) from None
-    if not isinstance(obj, dict):
-        raise WireError("malformed", "not a JSON object")
+        # orjson is strict RFC 8259 (no NaN/Infinity, UTF-8 only, no lone surrogates), bounds
+        # nesting at 1024 levels without recursing on the C stack, and is 3x faster than the
+        # stdlib here (docs/performance.md)
+        obj = orjson.loads(payload)
+    except orjson.JSONDecodeError as exc:
+        msg = str(exc)
+        if "depth limit" in msg:
+            raise WireError("too-deep", "nesting deeper than 1024 levels") from None
+        if "infinity" in msg:  # 1e999, or an integer of hundreds of digits
+            raise WireError("out-of-range", "a number beyond the double range") from None
+        raise WireError("malformed", f"not JSON ({_short(msg, 120)})") from None
+    except Exception as exc:  # MemoryError and anything else the decoder may raise
+        raise WireError("malformed", f"not decodable ({type(exc).__name__})") from None
+    if type(obj) is not dict:
+        raise WireError("malformed", f"not a JSON object (a JSON {_kind(obj)})")
     v = obj.get("v")
-    if v != VERSION:
-        raise WireError("unknown-version", f"v = {v!r}; this bridge speaks v{VERSION}")
-    _finite_tree(obj, "message")
+    if type(v) is not int or v != VERSION:
+        raise WireError("unknown-version", f"v = {_short(v)}; this bridge speaks v{VERSION}")
     return obj
 
 
-def _int(obj: dict[str, Any], key: str) -> int:
-    x = obj.get(key)
-    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
-        raise WireError("wrong-type", f"{key} must be a non-negative integer")
+def _fields(obj: dict[str, Any], allowed: frozenset[str]) -> None:
+    extra = obj.keys() - allowed
+    if extra:
+        names = sorted(_short(k) for k in extra)[:5]
+        raise WireError("unknown-field", f"{names}; allowed: {sorted(allowed)}")
+
+
+def _count(obj: dict[str, Any], key: str) -> int:
+    """seq and stamp_ns: an integer in [0, 2^63)."""
+    if key not in obj:
+        raise WireError("missing-field", key)
+    x = obj[key]
+    if type(x) is not int:
+        raise WireError("wrong-type", f"{key} must be an integer, got a JSON {_kind(x)}")
+    if not 0 <= x < SEQ_LIMIT:
+        raise WireError("out-of-range", f"{key} must be in [0, 2^63), got {_short(x)}")
     return x
 
 
-def parse_observation(payload: bytes, max_bytes: int) -> tuple[int, dict[str, Any]]:
-    """(seq, the observation mapping for rta_sdk.Observation.from_mapping)."""
-    obj = _load(payload, max_bytes)
-    seq = _int(obj, "seq")
-    _int(obj, "stamp_ns")
-    obs: dict[str, Any] = {
-        k: obj[k]
-        for k in ("t_s", "speed_mps", "features", "monitors", "segment", "segment_remaining_m")
-        if k in obj
-    }
-    for k in ("t_s", "speed_mps"):
-        if isinstance(obs.get(k), bool) or not isinstance(obs.get(k), (int, float)):
-            raise WireError("wrong-type", f"{k} must be a number")
-    if not isinstance(obs.get("features"), dict):
-        raise WireError("wrong-type", "features must be an object")
-    return seq, obs
+def _session(s: Any) -> str | None:
+    if s is None:
+        return None
+    if type(s) is str and 0 < len(s) <= SESSION_MAX_CHARS:
+        return s
+    if type(s) is int and 0 <= s < SEQ_LIMIT:
+        return str(s)
+    if not isinstance(s, str) or not 0 < len(s) <= SESSION_MAX_CHARS:
+        raise WireError(
+            "wrong-type",
+            f"session must be a string of 1-{SESSION_MAX_CHARS} characters or an integer "
+            f"in [0, 2^63), got {_short(s)}",
+        )
+    return s
 
 
-def parse_command(payload: bytes, max_bytes: int, controller: str) -> Command:
+def _number(x: Any, where: str) -> float:
+    if type(x) is float:
+        v = x
+    elif type(x) is int:
+        try:
+            v = float(x)
+        except OverflowError:
+            raise WireError("out-of-range", f"{where} is too large") from None
+    else:
+        raise WireError("wrong-type", f"{where} must be a number, got a JSON {_kind(x)}")
+    if not math.isfinite(v):
+        raise WireError("nan", f"{where} is not finite")
+    return v
+
+
+class ObservationDecoder:
+    """Decodes and fully checks observations: everything the arbiter would reject is
+    rejected here, so a message is either accepted in full or not at all.
+
+    ``monitors``: the verdict names the vehicle may report (None: any name).
+    """
+
+    __slots__ = ("_monitors", "_names", "_schema", "_spec", "max_bytes")
+
+    def __init__(
+        self, schema: FeatureSchema, monitors: frozenset[str] | None, max_bytes: int
+    ) -> None:
+        self._schema = schema
+        # (name, low, high, integer, a bool is allowed): schema.Feature.problem, precompiled
+        self._spec = tuple(
+            (f.name, f.low, f.high, f.integer, f.kind is FeatureKind.FAILURE)
+            for f in schema.features
+        )
+        self._names = frozenset(f.name for f in schema.features)
+        self._monitors = monitors
+        self.max_bytes = max_bytes
+
+    def decode(self, payload: bytes) -> ObservationMsg:
+        # each check: a fast test of the common case, then the precise error on failure
+        obj = _load(payload, self.max_bytes)
+        if not obj.keys() <= OBSERVATION_FIELDS:
+            _fields(obj, OBSERVATION_FIELDS)
+        seq: int = obj.get("seq")  # type: ignore[assignment]
+        if type(seq) is not int or not 0 <= seq < SEQ_LIMIT:
+            _count(obj, "seq")
+        stamp: int = obj.get("stamp_ns")  # type: ignore[assignment]
+        if type(stamp) is not int or not 0 <= stamp < SEQ_LIMIT:
+            _count(obj, "stamp_ns")
+        session = obj.get("session")
+        if session is not None:
+            session = _session(session)
+        speed = obj.get("speed_mps")
+        if type(speed) is not float or not 0.0 <= speed <= _FMAX:
+            speed = _speed(obj)
+        t_s = obj.get("t_s")
+        if t_s is not None and (type(t_s) is not float or not -_FMAX <= t_s <= _FMAX):
+            t_s = _number(t_s, "t_s")
+        features = self._features(obj.get("features"))
+        mons = obj.get("monitors")
+        mons = _monitors(mons, self._monitors) if mons else {}
+        seg = obj.get("segment")
+        if seg is not None and (type(seg) is not int or not 0 <= seg < SEGMENT_LIMIT):
+            raise WireError(
+                "wrong-type", f"segment must be an integer in [0, 2^31), got {_short(seg)}"
+            )
+        rem = obj.get("segment_remaining_m")
+        if rem is not None:
+            rem = _number(rem, "segment_remaining_m")
+            if rem < 0:
+                raise WireError("out-of-range", f"segment_remaining_m must be >= 0, got {rem:g}")
+        return ObservationMsg(seq, stamp, session, speed, features, mons, t_s, seg, rem)
+
+    def _features(self, raw: Any) -> dict[str, float]:
+        if type(raw) is not dict:
+            if raw is None:
+                raise WireError("missing-field", "features")
+            raise WireError("wrong-type", f"features must be an object, got a JSON {_kind(raw)}")
+        if raw.keys() != self._names:
+            missing = sorted(self._names - raw.keys())
+            extra = sorted(_short(k) for k in raw.keys() - self._names)[:5]
+            raise WireError(
+                "invalid-features",
+                (f"missing {missing}" if missing else "")
+                + ("; " if missing and extra else "")
+                + (f"unknown {extra}; allowed: {sorted(self._names)}" if extra else ""),
+            )
+        out: dict[str, float] = {}
+        for name, low, high, integer, failure in self._spec:
+            x = raw[name]
+            if type(x) is float and low <= x <= high and not (integer and not x.is_integer()):
+                out[name] = x
+            else:
+                out[name] = _feature(name, x, low, high, integer, failure)
+        return out
+
+
+def _feature(name: str, x: Any, low: float, high: float, integer: bool, failure: bool) -> float:
+    t = type(x)
+    v: float
+    if t is float:
+        v = x
+    elif t is int or (t is bool and failure):
+        try:
+            v = float(x)
+        except OverflowError:
+            raise WireError("out-of-range", f"features.{name} is too large") from None
+    else:
+        raise WireError("wrong-type", f"features.{name} must be a number, got a JSON {_kind(x)}")
+    if not low <= v <= high:
+        if not math.isfinite(v):
+            raise WireError("nan", f"features.{name} is not finite")
+        raise WireError("invalid-features", f"features.{name}: {v:g} outside [{low:g}, {high:g}]")
+    if integer and not v.is_integer():
+        raise WireError("invalid-features", f"features.{name}: {v:g} is not an integer")
+    return v
+
+
+def _speed(obj: dict[str, Any]) -> float:
+    if "speed_mps" not in obj:
+        raise WireError("missing-field", "speed_mps")
+    v = _number(obj["speed_mps"], "speed_mps")
+    if v < 0:
+        raise WireError("out-of-range", f"speed_mps must be >= 0, got {v:g}")
+    return v
+
+
+def decode_observation(
+    payload: bytes,
+    max_bytes: int,
+    schema: FeatureSchema,
+    monitors: frozenset[str] | None = None,
+) -> ObservationMsg:
+    """One-off :meth:`ObservationDecoder.decode` (the bridge keeps a decoder)."""
+    return ObservationDecoder(schema, monitors, max_bytes).decode(payload)
+
+
+def _monitors(raw: Any, allowed: frozenset[str] | None) -> dict[str, Verdict]:
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise WireError("wrong-type", f"monitors must be an object, got a JSON {_kind(raw)}")
+    if len(raw) > MAX_MONITORS:
+        raise WireError("out-of-range", f"{len(raw)} monitors > {MAX_MONITORS}")
+    out: dict[str, Verdict] = {}
+    for name, value in raw.items():
+        if allowed is not None and name not in allowed:
+            # the arbiter keeps every monitor name it has seen and fails closed when one goes
+            # missing: a single message must not be able to add a name
+            raise WireError(
+                "unknown-monitor", f"{_short(name)}; this bridge accepts {sorted(allowed)}"
+            )
+        verdict = _VERDICTS.get(value) if isinstance(value, str) else None
+        if verdict is None:
+            raise WireError(
+                "wrong-type",
+                f"monitors.{_short(name)} must be one of {list(_VERDICTS)}, got {_short(value)}",
+            )
+        out[name] = verdict
+    return out
+
+
+def decode_command(payload: bytes, max_bytes: int, controller: str, max_depth: int) -> CommandMsg:
+    """Decode and check a command on the key of ``controller``. The ``command`` object is
+    any JSON object up to ``max_depth`` levels deep, forwarded unchanged."""
     obj = _load(payload, max_bytes)
+    _fields(obj, COMMAND_FIELDS)
     if obj.get("controller") != controller:
         raise WireError(
-            "wrong-controller", f"controller {obj.get('controller')!r} on the key of {controller!r}"
+            "wrong-controller",
+            f"controller {_short(obj.get('controller'))} on the key of {controller!r}",
         )
+    seq = _count(obj, "seq")
+    stamp = _count(obj, "stamp_ns")
+    session = _session(obj.get("session"))
     cmd = obj.get("command")
+    if cmd is None:
+        raise WireError("missing-field", "command")
     if not isinstance(cmd, dict):
-        raise WireError("wrong-type", "command must be an object")
-    return Command(controller, _int(obj, "seq"), _int(obj, "stamp_ns"), cmd)
+        raise WireError("wrong-type", f"command must be an object, got a JSON {_kind(cmd)}")
+    _depth_at_most(cmd, max_depth)
+    try:
+        text = orjson.dumps(cmd).decode()
+    except Exception as exc:  # e.g. an integer orjson decodes but will not encode
+        raise WireError("out-of-range", f"command not re-encodable ({_short(str(exc))})") from None
+    return CommandMsg(controller, seq, stamp, session, text)
 
 
-def encode(obj: dict[str, Any]) -> bytes:
-    return json.dumps({"v": VERSION, **obj}, separators=(",", ":"), allow_nan=False).encode()
+def _depth_at_most(root: dict[str, Any], max_depth: int) -> None:
+    # iterative: a recursive walk is what a deep payload would overflow
+    stack: list[tuple[Any, int]] = [(root, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > max_depth:
+            raise WireError("too-deep", f"command nested deeper than {max_depth} levels")
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values() if isinstance(v, (dict, list)))
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1) for v in node if isinstance(v, (dict, list)))
+
+
+def encode(obj: Mapping[str, Any]) -> bytes:
+    """A v1 message (status and other non-hot-path messages)."""
+    return _ENCODER.encode({"v": VERSION, **obj}).encode()
+
+
+def encode_output(
+    controller_json: str,
+    seq: int,
+    source_seq: int | None,
+    obs_seq: int | None,
+    stamp_ns: int,
+    t_s: float,
+    command_json: str,
+    trigger: str,
+    reason: str,
+) -> bytes:
+    """The output message, assembled from pre-encoded parts (the hot path):
+    ``controller_json`` is the controller id as JSON, ``"null"`` for the fallback. The same
+    bytes as :func:`encode` of the same fields."""
+    src = "null" if source_seq is None else str(source_seq)
+    obs = "null" if obs_seq is None else str(obs_seq)
+    fb = "true" if controller_json == "null" else "false"
+    return (
+        f'{{"v":1,"controller":{controller_json},"seq":{seq},"source_seq":{src},"obs_seq":{obs},"stamp_ns":{stamp_ns},'
+        f'"t_s":{t_s!r},"fallback":{fb},"command":{command_json},"trigger":"{trigger}",'
+        f'"reason":"{reason}"}}'
+    ).encode()
+
+
+def _kind(x: Any) -> str:
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "boolean"
+    if isinstance(x, (int, float)):
+        return "number"
+    if isinstance(x, str):
+        return "string"
+    if isinstance(x, list):
+        return "array"
+    return "object"
+
+
+def _short(x: Any, n: int = 40) -> str:
+    """A bounded repr for error details (a payload may hold a 60 KiB string)."""
+    if isinstance(x, int) and not isinstance(x, bool) and x.bit_length() > 128:
+        return f"an integer of {x.bit_length()} bits"
+    try:
+        r = repr(x)
+    except Exception:  # repr of a huge or odd value must not escape either
+        return f"a {type(x).__name__}"
+    return r if len(r) <= n else r[: n - 3] + "..."
