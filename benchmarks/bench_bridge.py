@@ -228,20 +228,32 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(f"\nloadavg before {load0}, after {os.getloadavg()}; n = {args.n} per path and rep")
-    print("\n| path | relay p50 us | bridge p50 us | ratio p50 | relay p99 us | bridge p99 us "
-          "| ratio p99 |\n|---|---|---|---|---|---|---|")
-    for path, label in (("observation", "observation in -> output"),
-                        ("command", "command in -> output")):
-        def med(k: str) -> float:
+    print(
+        "\n| path | relay p50 us | bridge p50 us | ratio p50 | relay p99 us | bridge p99 us "
+        "| ratio p99 |\n|---|---|---|---|---|---|---|"
+    )
+    for path, label in (
+        ("observation", "observation in -> output"),
+        ("command", "command in -> output"),
+    ):
+
+        def med(k: str, path: str = path) -> float:
             return float(np.median([r[f"{path}_{k}"] for r in rows]))
 
-        print(f"| {label} | {med('relay_p50_us'):.0f} | {med('bridge_p50_us'):.0f} "
-              f"| {med('ratio_p50'):.2f} | {med('relay_p99_us'):.0f} | "
-              f"{med('bridge_p99_us'):.0f} | {med('ratio_p99'):.2f} |")
-    print("\n(medians over the repetitions; ratios per repetition: "
-          + "; ".join(f"obs {r['observation_ratio_p50']:.2f}/{r['observation_ratio_p99']:.2f}, "
-                      f"cmd {r['command_ratio_p50']:.2f}/{r['command_ratio_p99']:.2f}"
-                      for r in rows) + ")")
+        print(
+            f"| {label} | {med('relay_p50_us'):.0f} | {med('bridge_p50_us'):.0f} "
+            f"| {med('ratio_p50'):.2f} | {med('relay_p99_us'):.0f} | "
+            f"{med('bridge_p99_us'):.0f} | {med('ratio_p99'):.2f} |"
+        )
+    print(
+        "\n(medians over the repetitions; ratios per repetition: "
+        + "; ".join(
+            f"obs {r['observation_ratio_p50']:.2f}/{r['observation_ratio_p99']:.2f}, "
+            f"cmd {r['command_ratio_p50']:.2f}/{r['command_ratio_p99']:.2f}"
+            for r in rows
+        )
+        + ")"
+    )
 
 
 if __name__ == "__main__":

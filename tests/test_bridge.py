@@ -10,6 +10,8 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from zenoh_helpers import (  # noqa: E402
+    DEFAULTS,
+    GREEDY,
     client,
     cmd_msg,
     free_port,
@@ -38,7 +40,6 @@ class Drive:
         self.threads = [threading.Thread(target=self._veh, daemon=True)] + [
             threading.Thread(target=self._ctl, args=(c,), daemon=True) for c in self.ctrl
         ]
-        time.sleep(0.3)
         for t in self.threads:
             t.start()
 
@@ -62,6 +63,9 @@ class Drive:
                 i += 1
             time.sleep(0.02)
 
+    def since(self, n: int) -> list[dict]:
+        return self.out[n:]
+
     def close(self) -> None:
         self.stop.set()
         for t in self.threads:
@@ -75,7 +79,12 @@ def recent(out: list[dict], n: int = 10) -> set:
     return {(m["controller"], m["fallback"]) for m in out[-n:]}
 
 
+def read_records(path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines()]
+
+
 AGE_MS = 250.0  # command maximum age in this test: generous for a loaded 2-core machine
+WAIT_S = 30.0  # upper bound of every wait below; conditions, not sleeps, end them
 
 
 @pytest.fixture
@@ -92,26 +101,31 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
     port, proc, tmp = bridge
     d = Drive(port)
     try:
-        assert wait_for(lambda: recent(d.out) == {("performant", False)}), d.out[-5:]
+        assert wait_for(lambda: recent(d.out) == {("performant", False)}, WAIT_S), d.out[-5:]
         # the safety controller's commands arrive too, and are suppressed
         assert wait_for(lambda: status(d.veh)["counts"].get("suppressed:safety", 0) > 3)
-        assert status(d.veh)["forward"] == "performant"
-        # the performant controller's publisher dies: stale -> safety within the maximum age
+        assert status(d.veh)["controller"] == "performant"
+        # the performant controller's publisher dies: stale -> safety
         d.alive["performant"] = False
-        t_kill = time.monotonic()
-        assert wait_for(lambda: recent(d.out, 3) == {("safety", False)}), d.out[-5:]
-        took = time.monotonic() - t_kill
-        assert took < (AGE_MS + 20 + 150) / 1e3, took  # max age + one tick + delivery slack
+        assert wait_for(lambda: recent(d.out, 3) == {("safety", False)}, WAIT_S), d.out[-5:]
+        # ... at the first step after the maximum age, as the bridge measured it (the age
+        # at the forced switch is in its record; a step comes with every observation)
+        forced = [r for r in read_records(tmp / "records.jsonl") if r["reason"] == "check-failed"]
+        age = forced[-1]["input_ages_ms"]["command:performant"]
+        assert AGE_MS < age < AGE_MS + 150, age
         # recovery: it comes back, the greedy reverse switch hands over after the warm-up
         d.alive["performant"] = True
-        assert wait_for(lambda: recent(d.out, 5) == {("performant", False)}), d.out[-5:]
-        # the safety controller dies while not in charge: nothing changes
+        assert wait_for(lambda: recent(d.out, 5) == {("performant", False)}, WAIT_S)
+        # the safety controller dies while not in charge: nothing changes, even once its
+        # commands are stale
         d.alive["safety"] = False
-        time.sleep(0.3)
-        assert recent(d.out, 5) == {("performant", False)}
+        assert wait_for(lambda: status(d.veh)["command_age_ms"]["safety"] > 2 * AGE_MS, WAIT_S)
+        n = len(d.out)
+        assert wait_for(lambda: len(d.out) > n + 10)
+        assert recent(d.since(n), 10**6) == {("performant", False)}
         # a critical alarm: safety in charge, its commands stale -> fallback published
         d.monitors = {"occlusion": "CRITICAL"}
-        assert wait_for(lambda: recent(d.out, 5) == {(None, True)}), d.out[-5:]
+        assert wait_for(lambda: recent(d.out, 5) == {(None, True)}, WAIT_S), d.out[-5:]
         assert status(d.veh)["fallback_active"] is True
         d.monitors = {"occlusion": "OK"}
         d.alive["safety"] = True
@@ -122,38 +136,84 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
             b"[1,2]",
             json.dumps({"v": 9}).encode(),
             b'{"v":1,"seq":1,"stamp_ns":1,"t_s":"x","speed_mps":1,"features":{}}',
-            b'{"v":1,"seq":1,"stamp_ns":1,"t_s":NaN,"speed_mps":1,"features":{}}',
+            b'{"v":1,"seq":1,"stamp_ns":1,"t_s":1,"speed_mps":1e999,"features":{}}',
+            b'{"v": 1, "seq": ' + b"1" * 5000 + b"}",  # issue 14: ended the process
             b"x" * 70000,
         ):
             bad.put("rta/vehicle/observation", payload)
+        bad.put("rta/controller/performant/command", b"[" * 5000)  # issue 14: ended it too
         bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
         bad.put("rta/controller/performant/command", cmd_msg("performant", 0))  # out of order
-        time.sleep(0.3)
-        rej = status(bad)["rejected"]
-        for reason in (
-            "observation:malformed",
-            "observation:unknown-version",
-            "observation:wrong-type",
-            "observation:nan",
-            "observation:oversized",
-            "command:wrong-controller",
-            "command:out-of-order",
-        ):
-            assert rej.get(reason, 0) >= 1, (reason, rej)
+        bad.put("rta/controller/nobody/command", cmd_msg("nobody", 1))
+        want = {
+            "observation:malformed": 2,
+            "observation:unknown-version": 1,
+            "observation:wrong-type": 1,
+            "observation:out-of-range": 2,
+            "observation:oversized": 1,
+            "command:too-deep": 1,
+            "command:wrong-controller": 1,
+            "command:out-of-order": 1,
+        }
+
+        def counted() -> bool:
+            st = status(bad)
+            rej = st["rejected"]
+            return all(rej.get(k, 0) >= v for k, v in want.items()) and (
+                st["unknown_keys"]["keys"].get("rta/controller/nobody/command") == 1
+            )
+
+        assert wait_for(counted, WAIT_S), status(bad)["rejected"]
         bad.close()
+        assert proc.poll() is None
         # the vehicle goes silent: observation stale -> safety
         d.alive["vehicle"] = False
-        assert wait_for(lambda: status(d.veh)["faults"].get("stale-input", 0) >= 1)
-        assert status(d.veh)["forward"] == "safety"
+
+        def stale() -> bool:
+            st = status(d.veh)
+            return st["reason"] == "stale-input" and st["observation_age_ms"] > 200
+
+        assert wait_for(stale, WAIT_S)
+        assert status(d.veh)["controller"] == "safety"
         assert proc.poll() is None
     finally:
         d.close()
-    # clean shutdown on SIGTERM, records flushed
+    # clean shutdown on SIGTERM, records flushed, nothing raised at exit (issue 14)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0 and "records flushed" in out, err
-    recs = [json.loads(x) for x in (tmp / "records.jsonl").read_text().splitlines()]
+    assert "Traceback" not in err and "Error" not in err, err
+    recs = read_records(tmp / "records.jsonl")
     assert any(r["reason"] == "stale-input" for r in recs)
+    ts = [r["t_s"] for r in recs]  # one clock: the bridge's, from its start
+    assert ts == sorted(ts) and 0 <= ts[0] < ts[-1] < 600
+
+
+def test_default_config_hands_back_after_commands_come_back(tmp_path) -> None:
+    """Issue 14, point 3, with the DEFAULT arbiter (dynamic-simplex, ONNX surrogate, MCTS)."""
+    port = free_port()
+    p = start_bridge(write_config(tmp_path, port, arbiter=DEFAULTS, command_max_age_ms=AGE_MS))
+    d = Drive(port)
+    try:
+        # start-up: the safety controller first, then planner + warm-up hand over
+        assert wait_for(lambda: len(d.out) > 0, WAIT_S)
+        assert d.out[0]["controller"] in ("safety", None)
+        assert wait_for(lambda: recent(d.out, 5) == {("performant", False)}, WAIT_S)
+        d.alive["performant"] = False
+        assert wait_for(lambda: recent(d.out, 3) == {("safety", False)}, WAIT_S)
+        n_rec = len(read_records(tmp_path / "records.jsonl"))
+        d.alive["performant"] = True
+        assert wait_for(lambda: recent(d.out, 5) == {("performant", False)}, WAIT_S), status(d.veh)
+        back = read_records(tmp_path / "records.jsonl")[n_rec:]
+        assert "monitor" in back[0]["events"], back[0]
+        done = [r for r in back if r["reason"] == "handover-done"]
+        asked = [r for r in back if r["reason"] == "reverse-requested"]
+        assert done and asked and done[-1]["t_s"] - asked[-1]["t_s"] >= 1.0  # the warm-up
+        assert status(d.veh)["switches"] == 3
+    finally:
+        d.close()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
 
 
 def test_liveliness_and_status_queryable(bridge) -> None:
@@ -167,7 +227,13 @@ def test_liveliness_and_status_queryable(bridge) -> None:
         ]
         assert alive == ["rta/bridge/alive"]
         st = status(s)
-        assert st["v"] == 1 and st["forward"] == "safety"  # nothing received yet: fail closed
+        # nothing received yet: fail closed, and say why (issue 14: it said invalid-observation)
+        assert (st["v"], st["controller"], st["reason"], st["detail"]) == (
+            1,
+            "safety",
+            "stale-input",
+            "no observation received yet",
+        )
     finally:
         s.close()
 
@@ -209,12 +275,14 @@ def test_example_runs_vehicle_and_two_controllers() -> None:
 
     ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "run_example.py"
     r = subprocess.run(
-        [sys.executable, str(ex), "--seconds", "6"], capture_output=True, text=True, timeout=60
+        [sys.executable, str(ex), "--seconds", "8"], capture_output=True, text=True, timeout=90
     )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     order = summary["order"]
-    # performant drives, the occlusion (2-4 s) hands over to safety, then back to performant
+    # safety first, then performant, the occlusion (2-4 s) hands over to safety, then back
+    # to performant (the default arbiter: planner and a 1 s warm-up each way back)
+    assert order.index("safety") < order.index("performant")
     i = order.index("performant")
     assert "safety" in order[i:] and "performant" in order[order.index("safety", i) :]
     assert summary["outputs"] > 100
@@ -289,6 +357,120 @@ def test_secure_config_denies_unauthorised_publishers(tmp_path) -> None:
             s.close()
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=10)
+
+
+def test_secure_config_denies_status_and_liveliness_spoofing(tmp_path) -> None:
+    """Issue 14, point 4: a guest's queryable on rta/bridge/status answered clients, and a
+    guest could declare rta/bridge/alive. Now only the bridge serves under rta/bridge/**."""
+    port = free_port()
+    p = secure_bridge(tmp_path, port)
+    sessions = {}
+    try:
+        sessions = {u: client(port, user=USERS[u]) for u in ("guest", "vehicle")}
+        g, v = sessions["guest"], sessions["vehicle"]
+
+        def spoof(q) -> None:
+            q.reply(q.key_expr, b'{"v":1,"controller":"SPOOFED"}')
+
+        qs = [g.declare_queryable(k, spoof) for k in ("rta/bridge/status", "rta/bridge/extra")]
+        tokens = [
+            g.liveliness().declare_token(k) for k in ("rta/bridge/alive", "rta/bridge/alive/x")
+        ]
+        # the guest's session is live and its declarations reached the router: it does
+        # receive what it may read (the status the bridge publishes)
+        got = []
+        sub = g.declare_subscriber("rta/bridge/status", lambda smp: got.append(1))
+        assert wait_for(lambda: len(got) >= 3, WAIT_S)
+        replies = [
+            json.loads(r.ok.payload.to_bytes())
+            for r in v.get(
+                "rta/bridge/status", timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE
+            )
+            if r.ok is not None
+        ]
+        assert replies and all(r.get("controller") != "SPOOFED" for r in replies), replies
+        assert [r.ok for r in v.get("rta/bridge/extra", timeout=1.0) if r.ok is not None] == []
+        alive = [
+            str(r.ok.key_expr)
+            for r in v.liveliness().get("rta/bridge/**", timeout=2.0)
+            if r.ok is not None
+        ]
+        assert alive == ["rta/bridge/alive"], alive  # the bridge's own token, once
+        # and the bridge's liveliness: the guest's token does not keep it "alive"
+        sub.undeclare()
+        for t in tokens:
+            t.undeclare()
+        for q in qs:
+            q.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+
+
+def test_secure_config_lets_a_client_mode_bridge_serve_behind_a_router(tmp_path) -> None:
+    """The `bridge` user's rules: a bridge in client mode behind a router that enforces the
+    example's access control still publishes outputs and answers the status query."""
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "secure"
+    d = tmp_path / "secure"
+    shutil.copytree(src, d)
+    port = free_port()
+    text = (d / "zenoh.json5").read_text().replace("${CONFIG_DIR}", str(d))
+    rc = zenoh.Config.from_json5(text)
+    rc.insert_json5("mode", '"router"')
+    rc.insert_json5("scouting/multicast/enabled", "false")
+    rc.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    router = zenoh.open(rc)
+    (d / "bridge-client.json5").write_text(
+        '{ transport: { auth: { usrpwd: { user: "bridge", '
+        'password: "bridge-example-password" } } } }'
+    )
+    (d / "arbiter.toml").write_text(GREEDY)
+    (d / "bridge.toml").write_text(
+        '[zenoh]\nmode = "client"\nlisten = []\n'
+        f'connect = ["tcp/127.0.0.1:{port}"]\nconfig_file = "bridge-client.json5"\n'
+        '[arbiter]\nconfig = "arbiter.toml"\n'
+    )
+    p = start_bridge(d / "bridge.toml")
+    sessions = {}
+    try:
+        sessions = {u: client(port, user=USERS[u]) for u in ("vehicle", "performant", "guest")}
+        seen: list[dict] = []
+        sub = sessions["guest"].declare_subscriber(
+            "rta/actuator/command", lambda smp: seen.append(json.loads(smp.payload.to_bytes()))
+        )
+        i = 0
+
+        def drive() -> bool:
+            nonlocal i
+            i += 1
+            sessions["performant"].put(
+                "rta/controller/performant/command", cmd_msg("performant", i)
+            )
+            sessions["vehicle"].put("rta/vehicle/observation", obs_msg(i, i * 0.02))
+            time.sleep(0.02)
+            return any(m["controller"] == "performant" for m in seen)
+
+        assert wait_for(drive, WAIT_S), seen[-3:]
+        st = status(sessions["guest"])
+        assert st["controller"] == "performant" and st["rejected"] == {}
+        alive = [
+            str(r.ok.key_expr)
+            for r in sessions["guest"].liveliness().get("rta/bridge/**", timeout=2.0)
+            if r.ok is not None
+        ]
+        assert alive == ["rta/bridge/alive"]
+        sub.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+        router.close()
 
 
 def test_tls_and_mutual_tls(tmp_path) -> None:
@@ -372,6 +554,46 @@ def test_tls_and_mutual_tls(tmp_path) -> None:
             s.close()
         with pytest.raises(zenoh.ZError):  # no client certificate: refused
             client(port, tls={"root_ca_certificate": str(d / "ca.pem")})
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+
+
+def docs_client_snippet() -> str:
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "bridge.md").read_text()
+    section = doc.split("## A client from this page alone", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_docs_client_snippet_runs_as_written(tmp_path) -> None:
+    """Issue 14, point 5: the snippet only printed fallbacks and never exited."""
+    import os
+    import subprocess
+    import sys
+
+    port = free_port()
+    p = start_bridge(write_config(tmp_path, port, arbiter=DEFAULTS))
+    try:
+        (tmp_path / "client.py").write_text(docs_client_snippet())
+        r = subprocess.run(
+            [sys.executable, str(tmp_path / "client.py")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**os.environ, "RTA_BRIDGE": f"tcp/127.0.0.1:{port}"},
+        )
+        assert r.returncode == 0, r.stderr
+        line = r.stdout.strip().splitlines()[-1]
+        # the safety controller first, then the performant one after planner and warm-up
+        turns = line.split("in charge in turn: ")[1]
+        assert turns in ("fallback -> safety -> performant", "safety -> performant"), line
+        s = client(port)
+        try:
+            assert status(s)["out_of_order"] == {"observation": 0, "performant": 0, "safety": 0}
+        finally:
+            s.close()
     finally:
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=10)

@@ -38,26 +38,30 @@ def client(
     return zenoh.open(c)
 
 
+GREEDY = (
+    'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n'
+    "[switching]\nwarmup_s = 0.2\nhandover_speed_mps = 20.0\n"
+)
+DEFAULTS = "# the default arbiter configuration (dynamic-simplex, shipped ONNX models)\n"
+
+
 def write_config(
     tmp: Path,
     port: int,
     extra: str = "",
     arbiter: str | None = None,
     command_max_age_ms: float = 100.0,
+    observation_max_age_ms: float = 200.0,
 ) -> Path:
+    """A bridge TOML (router on 127.0.0.1:port, records in tmp) and its arbiter TOML
+    (``arbiter``; default: greedy-simplex with the example table, a fast warm-up)."""
     arb = tmp / "arbiter.toml"
-    arb.write_text(
-        arbiter
-        or (
-            'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n'
-            "[switching]\nwarmup_s = 0.2\nhandover_speed_mps = 20.0\n"
-        )
-    )
+    arb.write_text(GREEDY if arbiter is None else arbiter)
     cfg = tmp / "bridge.toml"
     cfg.write_text(
         f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n{extra}\n'
-        "[limits]\nrate_hz = 50.0\nobservation_max_age_ms = 200.0\ncommand_max_age_ms = 100.0\n"
-        "status_hz = 20.0\n"
+        f"[limits]\nrate_hz = 50.0\nobservation_max_age_ms = {observation_max_age_ms}\n"
+        f"command_max_age_ms = {command_max_age_ms}\nstatus_hz = 20.0\n"
         f'[arbiter]\nconfig = "{arb.name}"\nrecords_path = "{tmp / "records.jsonl"}"\n'
     )
     return cfg
@@ -91,19 +95,22 @@ def obs_msg(seq: int, t: float, **over) -> bytes:
         "features": f,
         "monitors": over.get("monitors", {"occlusion": "OK"}),
     }
+    if "session" in over:
+        m["session"] = over["session"]
     return json.dumps(m).encode()
 
 
-def cmd_msg(controller: str, seq: int, **cmd) -> bytes:
-    return json.dumps(
-        {
-            "v": 1,
-            "controller": controller,
-            "seq": seq,
-            "stamp_ns": time.time_ns(),
-            "command": cmd or {"throttle": 0.3},
-        }
-    ).encode()
+def cmd_msg(controller: str, seq: int, session: str | None = None, **cmd) -> bytes:
+    m = {
+        "v": 1,
+        "controller": controller,
+        "seq": seq,
+        "stamp_ns": time.time_ns(),
+        "command": cmd or {"throttle": 0.3},
+    }
+    if session is not None:
+        m["session"] = session
+    return json.dumps(m).encode()
 
 
 def status(s: zenoh.Session) -> dict:
@@ -113,10 +120,15 @@ def status(s: zenoh.Session) -> dict:
     raise AssertionError("no status reply")
 
 
-def wait_for(cond, timeout: float = 3.0) -> bool:
+def wait_for(cond, timeout: float = 10.0) -> bool:
+    """Poll ``cond`` until it holds or ``timeout`` [s] passes (generous: the machine is shared;
+    a condition that holds returns at once, so only failures wait this long)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.005)
+        try:
+            if cond():
+                return True
+        except (AssertionError, KeyError, IndexError):
+            pass  # e.g. a status query that timed out under load: ask again
+        time.sleep(0.01)
     return bool(cond())

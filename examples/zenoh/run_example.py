@@ -2,10 +2,14 @@
 
     python examples/zenoh/run_example.py [--seconds 8]
 
-Starts the bridge (as the router, on 127.0.0.1), a vehicle process that publishes
-observations at 20 Hz (with a camera occlusion from 2 s to 4 s), and one process per
+Starts the bridge (as the router, on 127.0.0.1, with the default arbiter configuration:
+dynamic-simplex, the shipped ONNX surrogate and planner), a vehicle process that publishes
+observations at 50 Hz (with a camera occlusion from 2 s to 4 s), and one process per
 controller publishing commands at 50 Hz; an actuator subscriber prints which controller's
-commands reach it. Everything talks over real Zenoh sessions with multicast scouting off.
+commands reach it. The bridge starts on the safety controller, hands over to the performant
+one after the planner and the 1 s warm-up, falls back to safety during the occlusion and
+hands back after it. Every process sends a fresh random session id, so a restarted one is
+accepted at once (docs/bridge.md). Real Zenoh sessions, multicast scouting off.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -51,6 +56,7 @@ def vehicle(port: int, seconds: float) -> None:
     )
     t0 = time.monotonic()
     i = 0
+    sid = uuid.uuid4().hex
     while (t := time.monotonic() - t0) < seconds:
         occ = "CRITICAL" if 2.0 <= t < 4.0 else "OK"
         s.put(
@@ -59,6 +65,7 @@ def vehicle(port: int, seconds: float) -> None:
                 {
                     "v": 1,
                     "seq": i,
+                    "session": sid,
                     "stamp_ns": time.time_ns(),
                     "t_s": t,
                     "speed_mps": 4.0,
@@ -68,7 +75,7 @@ def vehicle(port: int, seconds: float) -> None:
             ).encode(),
         )
         i += 1
-        time.sleep(0.05)
+        time.sleep(0.02)
     s.close()
 
 
@@ -76,6 +83,7 @@ def controller(port: int, name: str, seconds: float) -> None:
     s = session(port)
     t0 = time.monotonic()
     i = 0
+    sid = uuid.uuid4().hex
     while time.monotonic() - t0 < seconds:
         s.put(
             f"rta/controller/{name}/command",
@@ -84,6 +92,7 @@ def controller(port: int, name: str, seconds: float) -> None:
                     "v": 1,
                     "controller": name,
                     "seq": i,
+                    "session": sid,
                     "stamp_ns": time.time_ns(),
                     "command": {"throttle": 0.5 if name == "performant" else 0.2, "steer": 0.0},
                 }
@@ -96,7 +105,7 @@ def controller(port: int, name: str, seconds: float) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--seconds", type=float, default=9.0)
     ap.add_argument("--role", default="orchestrate")
     ap.add_argument("--port", type=int, default=0)
     a = ap.parse_args()
@@ -110,12 +119,8 @@ def main() -> int:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
     tmp = Path(tempfile.mkdtemp())
-    (tmp / "arbiter.toml").write_text(
-        'strategy = "greedy-simplex"\n[surrogate]\nkind = "table"\n[switching]\nwarmup_s = 0.3\n'
-    )
     (tmp / "bridge.toml").write_text(
         f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-        f'[arbiter]\nconfig = "arbiter.toml"\n'
     )
     bridge = subprocess.Popen(
         [sys.executable, "-m", "rta_sdk.integrations.zenoh", "--config", str(tmp / "bridge.toml")],

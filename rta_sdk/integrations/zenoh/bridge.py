@@ -8,6 +8,7 @@ what arrived while the arbiter was busy, and publishes the status.
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 import signal
@@ -288,6 +289,11 @@ def run_daemon(cfg: BridgeConfig) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    # the daemon's own process: everything loaded so far (models, config, the arbiter) lives
+    # as long as it does; frozen, the cyclic collector no longer walks it, which takes the
+    # occasional full collection (milliseconds) off the hot path's tail latency
+    gc.collect()
+    gc.freeze()
     z = cfg.zenoh
     print(
         f"rta bridge: {z.mode} on {z.listen or z.connect}; controllers {b.controllers}; "

@@ -39,7 +39,8 @@ observation_max_age_ms = 200.0   # older (or never received): fail closed to saf
 command_max_age_ms = 100.0       # an older command is never forwarded
 max_payload_bytes = 65536        # larger messages are rejected before they are decoded
 max_depth = 16                   # deepest nesting of a command object
-ring_size = 8                    # bounded buffer per input key (oldest dropped, counted)
+ring_size = 64                   # bounded buffer per input key (oldest dropped, counted):
+                                 # 64 ms of stall at 1 kHz
 status_hz = 5.0
 
 [observation]
@@ -85,7 +86,7 @@ class LimitsConfig:
     command_max_age_ms: float = 100.0
     max_payload_bytes: int = 65536
     max_depth: int = 16
-    ring_size: int = 8
+    ring_size: int = 64
     status_hz: float = 5.0
 
 

@@ -120,7 +120,7 @@ def _load(payload: bytes, max_bytes: int) -> dict[str, Any]:
 def _fields(obj: dict[str, Any], allowed: frozenset[str]) -> None:
     extra = obj.keys() - allowed
     if extra:
-        names = sorted(_short(k) for k in extra)[:5]
+        names = ", ".join(sorted(_short(k) for k in extra)[:5])
         raise WireError("unknown-field", f"{names}; allowed: {sorted(allowed)}")
 
 
@@ -231,7 +231,7 @@ class ObservationDecoder:
             raise WireError("wrong-type", f"features must be an object, got a JSON {_kind(raw)}")
         if raw.keys() != self._names:
             missing = sorted(self._names - raw.keys())
-            extra = sorted(_short(k) for k in raw.keys() - self._names)[:5]
+            extra = ", ".join(sorted(_short(k) for k in raw.keys() - self._names)[:5])
             raise WireError(
                 "invalid-features",
                 (f"missing {missing}" if missing else "")
