@@ -31,6 +31,7 @@ LAYERS: list[list[str]] = [
         "rta_sdk.switching",
     ],
     ["rta_sdk.planning"],
+    ["rta_sdk.assembly"],
     ["rta_sdk.arbiter"],
     ["rta_sdk"],  # the package's public API (__init__)
     ["rta_sdk.training", "rta_sdk.demo"],
@@ -126,8 +127,10 @@ def test_imports_point_down(path: Path) -> None:
         if group == my_group:
             continue
         if level > my_level or (level == my_level and group != my_group):
-            bad.append(f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
-                       f"({group}, layer {level})")
+            bad.append(
+                f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
+                f"({group}, layer {level})"
+            )
     assert not bad, "\n".join(bad)
 
 
