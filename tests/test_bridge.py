@@ -10,7 +10,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from zenoh_helpers import (  # noqa: E402
-    DEFAULTS,
+    DEFAULTS_FULL_SEARCH,
     GREEDY,
     client,
     cmd_msg,
@@ -190,9 +190,12 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
 
 
 def test_default_config_hands_back_after_commands_come_back(tmp_path) -> None:
-    """Issue 14, point 3, with the DEFAULT arbiter (dynamic-simplex, ONNX surrogate, MCTS)."""
+    """Issue 14, point 3, with the default arbiter (dynamic-simplex, ONNX surrogate, MCTS),
+    its planner given the time for all its iterations (see DEFAULTS_FULL_SEARCH)."""
     port = free_port()
-    p = start_bridge(write_config(tmp_path, port, arbiter=DEFAULTS, command_max_age_ms=AGE_MS))
+    p = start_bridge(
+        write_config(tmp_path, port, arbiter=DEFAULTS_FULL_SEARCH, command_max_age_ms=AGE_MS)
+    )
     d = Drive(port)
     try:
         # start-up: the safety controller first, then planner + warm-up hand over
@@ -275,12 +278,12 @@ def test_example_runs_vehicle_and_two_controllers() -> None:
 
     ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "run_example.py"
     r = subprocess.run(
-        [sys.executable, str(ex), "--seconds", "8"], capture_output=True, text=True, timeout=90
+        [sys.executable, str(ex), "--seconds", "10"], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     order = summary["order"]
-    # safety first, then performant, the occlusion (2-4 s) hands over to safety, then back
+    # safety first, then performant, the occlusion (2 s) hands over to safety, then back
     # to performant (the default arbiter: planner and a 1 s warm-up each way back)
     assert order.index("safety") < order.index("performant")
     i = order.index("performant")
@@ -574,7 +577,7 @@ def test_docs_client_snippet_runs_as_written(tmp_path) -> None:
     import sys
 
     port = free_port()
-    p = start_bridge(write_config(tmp_path, port, arbiter=DEFAULTS))
+    p = start_bridge(write_config(tmp_path, port, arbiter=DEFAULTS_FULL_SEARCH))
     try:
         (tmp_path / "client.py").write_text(docs_client_snippet())
         r = subprocess.run(

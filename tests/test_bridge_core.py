@@ -283,13 +283,14 @@ def test_unknown_controller_keys_are_counted() -> None:
 
 def test_ring_overflow_drops_the_oldest_and_counts() -> None:
     r = Rig(GREEDY)
+    ring = r.core.cfg.limits.ring_size
     with r.core._lock:  # the arbiter busy: offers only buffer (and would wake the worker)
-        for _ in range(12):
+        for _ in range(ring + 4):
             r.cmd("safety")
     r.core.service()
     st = r.status()
     assert st["dropped"] == {"safety": 4}
-    assert st["sequence"]["safety"]["seq"] == 12
+    assert st["sequence"]["safety"]["seq"] == ring + 4
 
 
 @given(

@@ -43,6 +43,11 @@ GREEDY = (
     "[switching]\nwarmup_s = 0.2\nhandover_speed_mps = 20.0\n"
 )
 DEFAULTS = "# the default arbiter configuration (dynamic-simplex, shipped ONNX models)\n"
+# The defaults with a planning budget that always reaches max_iterations (the paper's 500):
+# with the default 20 ms the planner gets 40-50 iterations on this shared machine, fewer
+# under load, and its reverse answer at start-up then varies with the load (sometimes
+# "keep", and a constant scene makes no later event). Tests that need one answer use this.
+DEFAULTS_FULL_SEARCH = DEFAULTS + "[planning]\nbudget_ms = 1000.0\nslice_ms = 5.0\n"
 
 
 def write_config(

@@ -4,7 +4,8 @@
 
 Starts the bridge (as the router, on 127.0.0.1, with the default arbiter configuration:
 dynamic-simplex, the shipped ONNX surrogate and planner), a vehicle process that publishes
-observations at 50 Hz (with a camera occlusion from 2 s to 4 s), and one process per
+observations at 50 Hz (with a camera occlusion for 2 s, 1 s after the performant
+controller took charge), and one process per
 controller publishing commands at 50 Hz; an actuator subscriber prints which controller's
 commands reach it. The bridge starts on the safety controller, hands over to the performant
 one after the planner and the 1 s warm-up, falls back to safety during the occlusion and
@@ -57,8 +58,17 @@ def vehicle(port: int, seconds: float) -> None:
     t0 = time.monotonic()
     i = 0
     sid = uuid.uuid4().hex
+    # the camera is occluded for 2 s, 1 s after the performant controller took charge (the
+    # vehicle watches the actuator key for that), whatever the start-up took on this machine
+    perf_since: list[float] = []
+
+    def on_out(sample) -> None:
+        if not perf_since and json.loads(sample.payload.to_bytes())["controller"] == "performant":
+            perf_since.append(time.monotonic() - t0)
+
+    sub = s.declare_subscriber("rta/actuator/command", on_out)
     while (t := time.monotonic() - t0) < seconds:
-        occ = "CRITICAL" if 2.0 <= t < 4.0 else "OK"
+        occ = "CRITICAL" if perf_since and 1.0 <= t - perf_since[0] < 3.0 else "OK"
         s.put(
             "rta/vehicle/observation",
             json.dumps(
@@ -76,6 +86,7 @@ def vehicle(port: int, seconds: float) -> None:
         )
         i += 1
         time.sleep(0.02)
+    sub.undeclare()
     s.close()
 
 
@@ -105,7 +116,7 @@ def controller(port: int, name: str, seconds: float) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=9.0)
+    ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--role", default="orchestrate")
     ap.add_argument("--port", type=int, default=0)
     a = ap.parse_args()
@@ -119,8 +130,13 @@ def main() -> int:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
     tmp = Path(tempfile.mkdtemp())
+    # the default arbiter, with a planning budget that always reaches the planner's 500
+    # iterations: with the default 20 ms a loaded machine gets far fewer, and the reverse
+    # answer at start-up can then be "keep" (docs/bridge.md, "Rules")
+    (tmp / "arbiter.toml").write_text("[planning]\nbudget_ms = 1000.0\nslice_ms = 5.0\n")
     (tmp / "bridge.toml").write_text(
         f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+        '[arbiter]\nconfig = "arbiter.toml"\n'
     )
     bridge = subprocess.Popen(
         [sys.executable, "-m", "rta_sdk.integrations.zenoh", "--config", str(tmp / "bridge.toml")],
