@@ -11,8 +11,8 @@ The bare relay is a router process that subscribes to the same keys, decodes eac
 as JSON and publishes a small JSON reply on the output key with the bridge's publisher QoS
 (express, priority REAL_TIME, congestion BLOCK): everything the bridge does except its own
 work. Both run the same client loop (commands of both controllers before each observation).
-The bridge runs the DEFAULT arbiter configuration (dynamic-simplex, shipped ONNX surrogate and
-planner). Relay and bridge alternate, ``--reps`` times; medians of the per-repetition ratios
+The bridge runs the default arbiter configuration (dynamic-simplex, shipped ONNX surrogate and
+planner; the planning budget raised so that the start-up handover does not depend on load). Relay and bridge alternate, ``--reps`` times; medians of the per-repetition ratios
 are the result. The machine's load average is printed with the figures.
 
     python benchmarks/bench_bridge.py [--n 2000] [--reps 3]
@@ -34,7 +34,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from zenoh_helpers import client, cmd_msg, free_port, obs_msg, start_bridge, status
+from zenoh_helpers import (
+    DEFAULTS_FULL_SEARCH,
+    client,
+    cmd_msg,
+    free_port,
+    obs_msg,
+    start_bridge,
+    status,
+    write_config,
+)
 
 RELAY = r"""
 import json, sys, zenoh
@@ -203,10 +212,10 @@ def main() -> None:
         port = free_port()
         cfg = tmp / f"rep{rep}"
         cfg.mkdir()
-        from zenoh_helpers import write_config
-
-        # the default arbiter configuration: an empty arbiter TOML
-        b = start_bridge(write_config(cfg, port, arbiter="# defaults\n"))
+        # the default arbiter configuration, with a planning budget that reaches the
+        # planner's 500 iterations, so that the start-up handover does not depend on the
+        # load (tests/zenoh_helpers.py); the measured steady state does not plan
+        b = start_bridge(write_config(cfg, port, arbiter=DEFAULTS_FULL_SEARCH))
         try:
             br = run_paths(port, args.n, is_bridge=True)
         finally:

@@ -1,5 +1,6 @@
 """Bridge soak: observations and both controllers' commands at 1 kHz for --seconds, over
-loopback, against `rta bridge` with the DEFAULT arbiter configuration.
+loopback, against `rta bridge` with the default arbiter configuration (the planning budget
+raised so that the start-up handover does not depend on the load, tests/zenoh_helpers.py).
 
 Checks and reports:
 - lost outputs: gaps in the output ``seq`` seen by the actuator, and observations sent that
@@ -27,7 +28,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from zenoh_helpers import DEFAULTS, client, free_port, start_bridge, status, write_config
+from zenoh_helpers import (
+    DEFAULTS_FULL_SEARCH,
+    client,
+    free_port,
+    start_bridge,
+    status,
+    write_config,
+)
 
 
 def rss_mib(pid: int) -> float:
@@ -57,7 +65,9 @@ def main() -> None:
     load0 = os.getloadavg()
     tmp = Path(tempfile.mkdtemp())
     port = free_port()
-    bridge = start_bridge(write_config(tmp, port, arbiter=DEFAULTS, command_max_age_ms=100.0))
+    bridge = start_bridge(
+        write_config(tmp, port, arbiter=DEFAULTS_FULL_SEARCH, command_max_age_ms=100.0)
+    )
     veh, ctl, act = client(port), client(port), client(port)
     # BLOCK: a client that must not lose inputs in its own transport under load
     qos = {
@@ -155,6 +165,8 @@ def main() -> None:
         "bridge_dropped": st["dropped"],
         "bridge_out_of_order": st["out_of_order"],
         "bridge_outputs": st["counts"].get("outputs"),
+        "bridge_counts": st["counts"],
+        "bridge_controller_at_end": st["controller"],
         "bridge_errors": st["errors"],
         "bridge_processing_us": st["processing_us"],
         "command_age_ms_p50": float(np.percentile(a, 50)) if len(a) else None,

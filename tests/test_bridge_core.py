@@ -326,3 +326,40 @@ def test_seq_rule(msgs: list[tuple[str | None, int, int]]) -> None:
             t.commit(session, seq, now)
             last = (session, seq, now)
     assert sum(t.counts.values()) == len(msgs)
+
+
+def test_the_planner_uses_idle_time_between_slow_observations() -> None:
+    """At 5 Hz the planner's 20 ms budget in 2 ms slices per step would take 2 s of steps;
+    the worker gives it the idle time in between, and the decision comes at the next step."""
+    r = Rig(records=True)  # the default arbiter: dynamic-simplex with the MCTS planner
+    r.clock.autojump_ns = 100_000  # the planner's deadlines pass on this clock too
+    r.round(dt=0.2)
+    assert r.core.arbiter.planning or r.core.decision.shadow == "performant"
+    for _ in range(200):
+        if not r.core.arbiter.planning:
+            break
+        r.core.service()
+    assert not r.core.arbiter.planning
+    assert r.status()["counts"].get("think", 0) >= 1
+    r.round(dt=0.2)
+    assert r.core.decision.shadow == "performant"
+    asked = [x for x in r.records() if x["reason"] == "reverse-requested"]
+    assert asked and asked[0]["t_s"] < 0.25, asked  # not after ten 5 Hz steps
+
+
+def test_bad_bridge_config_names_every_problem(tmp_path) -> None:
+    from rta_sdk import ConfigError
+
+    p = tmp_path / "bridge.toml"
+    p.write_text(
+        '[limits]\nring_size = 0\nmax_depth = 0\n[fallback]\npayload = "[1]"\n'
+        '[observation]\nmonitors = [""]\n'
+    )
+    with pytest.raises(ConfigError) as e:
+        load_bridge_config(p)
+    assert list(e.value.problems) == [
+        "limits.ring_size: must be >= 1",
+        "limits.max_depth: must be >= 1",
+        "observation.monitors[0]: a name of 1-64 characters",
+        "fallback.payload: must be a JSON object",
+    ]

@@ -155,28 +155,34 @@ class Bridge:
         max_bytes = self.cfg.limits.max_payload_bytes
 
         def on_obs(sample: Any) -> None:
-            payload = sample.payload
-            n = len(payload)
-            if n > max_bytes:  # never copied out of the transport
-                core.offer_oversized(OBSERVATION, n)
-                return
-            core.offer_observation(payload.to_bytes())
+            try:
+                payload = sample.payload
+                n = len(payload)
+                if n > max_bytes:  # never copied out of the transport
+                    core.offer_oversized(OBSERVATION, n)
+                    return
+                core.offer_observation(payload.to_bytes())
+            except Exception as exc:  # policy: a callback never raises into zenoh
+                core.errors.append(f"observation callback: {type(exc).__name__}: {exc}"[:250])
 
         prefix = k.command_prefix.rstrip("/") + "/"
         known = {f"{prefix}{c}/command": c for c in self.controllers}
 
         def on_cmd(sample: Any) -> None:
-            key = str(sample.key_expr)
-            c = known.get(key)
-            if c is None:
-                core.offer_unknown(key)
-                return
-            payload = sample.payload
-            n = len(payload)
-            if n > max_bytes:
-                core.offer_oversized(c, n)
-                return
-            core.offer_command(c, payload.to_bytes())
+            try:
+                key = str(sample.key_expr)
+                c = known.get(key)
+                if c is None:
+                    core.offer_unknown(key)
+                    return
+                payload = sample.payload
+                n = len(payload)
+                if n > max_bytes:
+                    core.offer_oversized(c, n)
+                    return
+                core.offer_command(c, payload.to_bytes())
+            except Exception as exc:  # policy: a callback never raises into zenoh
+                core.errors.append(f"command callback: {type(exc).__name__}: {exc}"[:250])
 
         self._entities.append(s.declare_subscriber(k.observation, on_obs))
         # one subscription for the whole prefix: commands of every controller, and anything

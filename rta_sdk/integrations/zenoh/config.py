@@ -56,7 +56,8 @@ payload = '{"type": "stop", "decel_mps2": 3.0}'
 [arbiter]
 config = ""                      # arbiter TOML (empty: the defaults); an empty
                                  # switching.initial_controller means the safety controller
-records_path = ""                # also write decision records to this file
+records_path = ""                # also append decision records to this file (relative
+                                 # paths: to this file's folder)
 """
 
 

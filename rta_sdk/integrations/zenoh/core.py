@@ -155,6 +155,10 @@ class BridgeCore:
             self.arbiter_cfg, checks=[CommandsCheck(self)], clock=self.clock, records=records
         )
         self.schema = self.arbiter.schema
+        self._slice_ms = self.arbiter_cfg.planning.slice_ms
+        # idle thinking may request a handover between steps: the commands check sees its
+        # target only from the next step's decision on, which a warm-up always waits for
+        self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
         self._decoder = ObservationDecoder(
             self.schema, frozenset(cfg.observation.monitors), lim.max_payload_bytes
         )
@@ -243,8 +247,9 @@ class BridgeCore:
 
     # -- the worker's entry point -----------------------------------------------------------
     def service(self) -> int:
-        """Process whatever is buffered, and tick if no observation came for a tick period.
-        Returns the time until the next tick is due [ns]."""
+        """Process whatever is buffered, tick if no observation came for a tick period, and
+        give the planner a slice of idle time while it has a decision to make. Returns the
+        time until the next tick is due [ns] (0 while the planner still has work)."""
         with self._lock:
             self._process()
             now = self.clock.now_ns()
@@ -254,6 +259,13 @@ class BridgeCore:
                 self.counts["ticks"] += 1
                 self._publish(self._step(now), now, "tick")
                 last = now
+            if self._think_idle and self.arbiter.planning and not self._dirty:
+                # planning goes on between steps (the reverse decision comes sooner at low
+                # observation rates); the answer shows in the next step's decision
+                self.counts["think"] += 1
+                self.arbiter.think(self._slice_ms)
+                if self.arbiter.planning:
+                    return 0
             return max(0, last + self._period_ns - self.clock.now_ns())
 
     # -- processing (holding _lock) ---------------------------------------------------------
