@@ -42,7 +42,7 @@ class ControllerConfig:
 
 @dataclass(frozen=True, slots=True)
 class RewardConfig:
-    """Weights of R = a1*lp - a2*lf [- a3*lc on reverse switches] (SPEC section 2)."""
+    """Weights of R = a1*lp - a2*lf [- a3*lc on reverse switches] (paper, section 2.2)."""
 
     a1: float = 1.0
     a2: float = 1.0
@@ -145,6 +145,7 @@ class SurrogateConfig:
 @dataclass(frozen=True, slots=True)
 class RecordsConfig:
     path: str = ""  # empty: no records file
+    mode: Literal["append", "truncate"] = "append"  # an existing file is kept or emptied
     flush: Literal["every", "interval"] = "every"
     flush_interval_ms: float = 1000.0
     every_step: bool = False  # also record steps without event, switch or fault
