@@ -1,7 +1,11 @@
+"""CAN replay: formats, determinism, checks, freshness, the command line. Helpers here
+(synthetic Toyota and Honda drives written with python-can's writers) are shared by the other
+test_can_* files and the benchmarks."""
+
 from __future__ import annotations
 
-import gzip
 import json
+import math
 import time
 from pathlib import Path
 
@@ -10,21 +14,31 @@ import pytest
 can = pytest.importorskip("can")
 pytest.importorskip("cantools")
 
-from rta_sdk import Arbiter, ConfigError  # noqa: E402
 from rta_sdk.cli import main  # noqa: E402
-from rta_sdk.config import config_from_mapping  # noqa: E402
-from rta_sdk.integrations.can.dbc import DbcError, load_dbc  # noqa: E402
+from rta_sdk.integrations.can.checks import honda_checksum  # noqa: E402
+from rta_sdk.integrations.can.dbc import load_dbc  # noqa: E402
 from rta_sdk.integrations.can.decode import toyota_checksum  # noqa: E402
-from rta_sdk.integrations.can.gateway import CanGateway  # noqa: E402
-from rta_sdk.integrations.can.mapping import arbiter_config, load_map  # noqa: E402
+from rta_sdk.integrations.can.mapping import load_map, resolve  # noqa: E402
 from rta_sdk.integrations.can.replay import replay  # noqa: E402
 from rta_sdk.records import read_records  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "rta_sdk" / "integrations" / "can" / "data"
 MAP = DATA / "toyota_speed.toml"
 DBC = DATA / "toyota_nodsu_pt_generated.dbc"
+HONDA_MAP = DATA / "honda_speed.toml"
+HONDA_DBC = DATA / "honda_speed_fragment.dbc"
+KMH = 1 / 3.6
 
 
+def has_asammdf() -> bool:
+    try:
+        import asammdf  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# -- Toyota: SPEED (0xB4, DBC, checksummed) and four wheel speeds (0xB0 / 0xB2, raw) --------
 def speed_frame(t: float, kmh: float, good: bool = True) -> can.Message:
     raw = round(kmh / 0.01)
     data = bytearray(8)
@@ -46,11 +60,12 @@ def drive(
     t0: float = 1_600_000_000.0,
     stop_speed_at: float | None = None,
     bad_checksums: int = 0,
+    kmh=None,
 ):
     msgs = []
     for i in range(n):
         t = t0 + i * 0.01
-        v = min(40.0, i * 0.2)
+        v = min(40.0, i * 0.2) if kmh is None else kmh(i * 0.01)
         if stop_speed_at is None or i * 0.01 < stop_speed_at:
             msgs.append(speed_frame(t, v, good=i >= bad_checksums))
         msgs.append(wheel_frame(t + 0.001, 0xB0, v))
@@ -71,6 +86,105 @@ def write_log(path: Path, msgs) -> Path:
     return path
 
 
+# -- Honda: ENGINE_DATA 100 Hz, WHEEL_SPEEDS 50 Hz, CAR_SPEED 10 Hz (honda checksums) ------
+def honda_db():
+    return load_dbc(HONDA_DBC)[0]
+
+
+def honda_data(db, name: str, values: dict, counter: int | None = None) -> bytes:
+    msg = db.get_message_by_name(name)
+    vals = {s.name: 0 for s in msg.signals}
+    vals.update(values)
+    if counter is not None:
+        vals["COUNTER"] = counter
+    data = bytearray(msg.encode(vals, scaling=True, strict=False))
+    data[-1] = (data[-1] & 0xF0) | honda_checksum(msg.frame_id, bytes(data))
+    return bytes(data)
+
+
+def honda_drive(
+    db,
+    seconds: float = 10.0,
+    *,
+    kmh=lambda t: min(60.0, 10.0 * t),
+    t0: float = 1_600_000_000.0,
+    wheel_rl=None,
+    gap: tuple[float, float] | None = None,
+    background: int = 20,
+    commands: bool = True,
+    repeat_counter: bool = False,
+):
+    """A synthetic Honda drive: ``kmh(t)`` on every source, ``wheel_rl(t, v)`` to fault
+    that wheel, ``gap`` = (from, to) [s] without any frame, ``background`` ids not in the
+    map at 50 Hz, both controllers' command frames at 100 Hz."""
+    msgs = []
+    n = round(seconds * 100)
+    for i in range(n):
+        t = i * 0.01
+        if gap is not None and gap[0] <= t < gap[1]:
+            continue
+        v = kmh(t)
+        ts = t0 + t
+        c = 0 if repeat_counter else i % 4
+        msgs.append(
+            can.Message(
+                timestamp=ts,
+                arbitration_id=0x158,
+                data=honda_data(db, "ENGINE_DATA", {"XMISSION_SPEED": v}, c),
+                is_extended_id=False,
+            )
+        )
+        if i % 2 == 0:
+            rl = v if wheel_rl is None else wheel_rl(t, v)
+            msgs.append(
+                can.Message(
+                    timestamp=ts + 0.0005,
+                    arbitration_id=0x1D0,
+                    data=honda_data(
+                        db,
+                        "WHEEL_SPEEDS",
+                        {
+                            "WHEEL_SPEED_FL": v,
+                            "WHEEL_SPEED_FR": v,
+                            "WHEEL_SPEED_RL": rl,
+                            "WHEEL_SPEED_RR": v,
+                        },
+                    ),
+                    is_extended_id=False,
+                )
+            )
+        if i % 10 == 0:
+            msgs.append(
+                can.Message(
+                    timestamp=ts + 0.001,
+                    arbitration_id=0x309,
+                    data=honda_data(db, "CAR_SPEED", {"CAR_SPEED": v}, (i // 10) % 4),
+                    is_extended_id=False,
+                )
+            )
+        if commands:
+            for fid, b in ((0xE4, 1), (0xE5, 2)):
+                msgs.append(
+                    can.Message(
+                        timestamp=ts + 0.002,
+                        arbitration_id=fid,
+                        data=bytes([b, i & 0xFF, 0, 0, 0]),
+                        is_extended_id=False,
+                    )
+                )
+        if i % 2 == 1:
+            for k in range(background):
+                msgs.append(
+                    can.Message(
+                        timestamp=ts + 0.003 + k * 1e-5,
+                        arbitration_id=0x400 + k,
+                        data=bytes([(i * 7 + k) & 0xFF] * 8),
+                        is_extended_id=False,
+                    )
+                )
+    return msgs
+
+
 @pytest.fixture(scope="module")
 def db():
     return load_dbc(DBC)[0]
@@ -81,6 +195,16 @@ def smap():
     return load_map(MAP)
 
 
+@pytest.fixture(scope="module")
+def hdb():
+    return honda_db()
+
+
+@pytest.fixture(scope="module")
+def hmap():
+    return load_map("honda_speed")
+
+
 FORMATS = [
     "drive.asc",
     "drive.blf",
@@ -89,6 +213,8 @@ FORMATS = [
     "drive.trc",
     "drive.log.gz",
     "drive.asc.gz",
+    "drive.csv.gz",
+    "my.drive.2024.log",
 ]
 
 
@@ -96,25 +222,75 @@ FORMATS = [
 def test_replay_every_format(tmp_path, name, smap, db) -> None:
     log = write_log(tmp_path / name, drive())
     rep = replay(log, smap, db, records=tmp_path / "r.jsonl")
-    assert not rep.partial, rep.problems
-    assert rep.frames["decoded"] == 1200 and rep.frames["unknown_frames"] == 40
-    assert rep.frames["unknown_ids"] == {"0x7FF": 40}
+    assert rep.exit_code == 0, rep.problems
+    assert rep.frames["decoded"] == 1200 and rep.frames["not_in_map_frames"] == 40
+    assert rep.frames["not_in_map_ids"] == {"0x7FF": 40}
     assert rep.steps == 80 and rep.time_under_s
+
+
+def test_replay_mf4(tmp_path, smap, db) -> None:
+    if not has_asammdf():
+        pytest.skip("needs asammdf (extra mf4)")
+    rep = replay(write_log(tmp_path / "d.mf4", drive()), smap, db)
+    assert rep.exit_code == 0 and rep.format == "mf4", rep.problems
+    assert rep.frames["decoded"] == 1200 and rep.steps == 80
 
 
 def test_replay_is_deterministic_and_same_across_formats(tmp_path, smap, db) -> None:
     msgs = drive()
     outs = []
-    for name in ("a.log", "b.log", "c.blf"):
+    names = ["a.log", "b.log", "c.blf", "d.asc", "e.csv", "f.trc"]
+    if has_asammdf():
+        names.append("g.mf4")
+    for name in names:
         rec = tmp_path / f"{name}.jsonl"
         replay(write_log(tmp_path / name, msgs), smap, db, records=rec)
         outs.append([(r["t_s"], r["controller"], r["reason"]) for r in read_records(rec)])
-    assert outs[0] == outs[1] == outs[2] and outs[0]
+    assert outs[0] and all(o == outs[0] for o in outs), names
+
+
+def test_step_times_carry_no_float_noise(tmp_path, hmap, hdb) -> None:
+    rec = tmp_path / "r.jsonl"
+    log = write_log(tmp_path / "h.log", honda_drive(hdb, 48.0, background=0, commands=False))
+    rep = replay(log, hmap, hdb, records=rec)
+    t = rep.timeline["t"]
+    assert t[932] == 46.65 and repr(t[932]) == "46.65"
+    assert all(repr(x) == repr(round(x, 2)) for x in t)
+    assert all(repr(r["t_s"]) == repr(round(r["t_s"], 2)) for r in read_records(rec))
+    assert all(repr(v) == repr(round(v, 2)) for v in rep.time_under_s.values())
 
 
 def test_bad_checksums_rejected_and_counted(tmp_path, smap, db) -> None:
     rep = replay(write_log(tmp_path / "x.log", drive(bad_checksums=25)), smap, db)
     assert rep.frames["rejected"] == {"checksum": 25}
+    assert rep.messages["SPEED (0xB4)"]["rejected"] == {"checksum": 25}
+    assert rep.exit_code == 1  # 25 of 400 (6 %): more than 1 % of a message rejected
+    assert "25 of the 400 frames of SPEED (0xB4) were rejected (checksum: 25)" in rep.problems[0]
+    rep = replay(write_log(tmp_path / "y.log", drive(bad_checksums=3)), smap, db)
+    assert rep.frames["rejected"] == {"checksum": 3} and rep.exit_code == 0  # under 1 %
+
+
+def test_shared_real_logs_and_fixtures(shared_data, smap, db) -> None:
+    rep = replay(shared_data / "can" / "real_vehicle" / "scion_xb_mphlog.log", smap, db)
+    assert rep.frames["read"] == 8762 and rep.frames["decoded"] == 2301 and rep.exit_code == 0
+    assert rep.frames["rejected"] == {}  # every SPEED checksum of the real log is valid
+    # a steady or slow drive on five agreeing sources: no source is ever judged faulty
+    assert all(s["verdicts"].get("WARNING", 0) <= 2 for s in rep.sources.values()), rep.sources
+    fx = shared_data / "can" / "format_fixtures"
+    for name in (
+        "logfile.asc",
+        "test_CanMessage.asc.gz",
+        "test_CanMessage.blf",
+        "test_CanMessage_V1_1.trc",
+        "test_CanMessage_V2_1.trc",
+        "test_CanErrorFrameExt.blf",
+        "test_CanFdMessage.blf",
+        "test_CanFdMessage64.asc",
+        "issue_1256.asc",
+    ):
+        r = replay(fx / name, smap, db)
+        assert r.frames.get("read", 0) > 0 and not r.input_error, (name, r.problems)
+        assert not any("truncated" in p for p in r.problems), (name, r.problems)
 
 
 def test_silent_speed_signal_goes_stale_and_fails_closed(tmp_path, smap, db) -> None:
@@ -127,190 +303,98 @@ def test_silent_speed_signal_goes_stale_and_fails_closed(tmp_path, smap, db) -> 
     assert rep.faults.get("stale-input", 0) >= 1
 
 
-def test_bad_input_clear_and_partial(tmp_path, smap, db, capsys) -> None:
-    assert replay(tmp_path / "missing.log", smap, db).problems[0].endswith("no such file")
-    (tmp_path / "x.xyz").write_text("hello")
-    rep = replay(tmp_path / "x.xyz", smap, db)
-    assert rep.partial and "unknown log format '.xyz'" in rep.problems[0]
-    # truncated BLF
-    blf = write_log(tmp_path / "t.blf", drive())
-    data = blf.read_bytes()
-    cut = tmp_path / "cut.blf"
-    cut.write_bytes(data[: len(data) // 2])
-    rep = replay(cut, smap, db)
-    assert rep.frames["read"] > 0  # what came before the damage was processed
-    # corrupt candump line in the middle
-    log = write_log(tmp_path / "c.log", drive())
-    lines = log.read_text().splitlines()
-    lines.insert(300, "(garbage) can0 ZZZ#nothex")
-    log.write_text("\n".join(lines) + "\n")
-    rep = replay(log, smap, db)
-    assert rep.partial and "stopped at frame 301" in rep.problems[0] and rep.frames["read"] == 300
-    # timestamps going backwards are skipped and reported
-    msgs = drive()
-    msgs[500].timestamp -= 10.0
-    rep = replay(write_log(tmp_path / "b.log", msgs), smap, db)
-    assert rep.timestamps_backwards == 1 and "frame 501" in rep.first_backwards
-    # a DBC/map that matches nothing in the log
-    other = [can.Message(timestamp=1.0 + i, arbitration_id=0x123, data=b"\x00") for i in range(5)]
-    rep = replay(write_log(tmp_path / "o.log", other), smap, db)
-    assert any("none of the 5 frames matched the signal map" in p for p in rep.problems)
-    # the CLI: non-zero exit, message, no traceback
-    rc = main(["replay", str(tmp_path / "x.xyz"), "--map", str(MAP)])
-    err = capsys.readouterr().err
-    assert rc == 1 and "unknown log format" in err and "Traceback" not in err
+def test_records_truncated_unless_appending(tmp_path, smap, db) -> None:
+    log = write_log(tmp_path / "x.log", drive(stop_speed_at=2.0))
+    rec = tmp_path / "r.jsonl"
+    replay(log, smap, db, records=rec)
+    once = len(list(read_records(rec)))
+    replay(log, smap, db, records=rec)
+    assert len(list(read_records(rec))) == once > 0
+    replay(log, smap, db, records=rec, append_records=True)
+    assert len(list(read_records(rec))) == 2 * once
 
 
-def test_map_errors_name_the_key(tmp_path, db) -> None:
-    bad = tmp_path / "m.toml"
-    bad.write_text('[[signals]]\nname = "x"\nmessage = "NOPE"\nsignal = "S"\nrolee = "speed"\n')
-    with pytest.raises(ConfigError, match=r"signals\[0\]\.rolee: unknown key"):
-        load_map(bad)
-    bad.write_text('[[signals]]\nname = "x"\nmessage = "NOPE"\nsignal = "S"\n')
-    from rta_sdk.integrations.can.decode import FrameDecoder
-
-    with pytest.raises(ConfigError, match="message 'NOPE' is not in the DBC"):
-        FrameDecoder(load_map(bad), db)
-
-
-def test_dbc_strict_and_lenient_on_shared_files(shared_data) -> None:
-    toyota = shared_data / "can" / "dbc" / "toyota_nodsu_pt_generated.dbc"
-    with pytest.raises(DbcError, match="overlapping in message PCS_HUD"):
-        load_dbc(toyota, strict=True)
-    db, skips = load_dbc(toyota)
-    assert len(db.messages) == 60 and skips == []
-    hyundai = shared_data / "can" / "dbc" / "hyundai_can_generated.dbc"
-    with pytest.raises(DbcError, match="line 1659"):
-        load_dbc(hyundai, strict=True)
-    db, skips = load_dbc(hyundai)
-    assert skips and skips[0].line == 1659 and "Invalid syntax" in skips[0].reason
-    assert db.get_message_by_name("WHL_SPD11") is not None
-
-
-def test_shared_real_logs_and_fixtures(shared_data, smap, db) -> None:
-    rep = replay(shared_data / "can" / "real_vehicle" / "scion_xb_mphlog.log", smap, db)
-    assert rep.frames["read"] == 8762 and rep.frames["decoded"] == 2301 and not rep.partial
-    assert rep.frames["rejected"] == {}  # every SPEED checksum of the real log is valid
-    fx = shared_data / "can" / "format_fixtures"
-    for name in (
-        "logfile.asc",
-        "test_CanMessage.asc.gz",
-        "test_CanMessage.blf",
-        "test_CanMessage_V1_1.trc",
-        "test_CanMessage_V2_1.trc",
-        "test_CanErrorFrameExt.blf",
-        "test_CanFdMessage64.asc",
-        "issue_1256.asc",
-    ):
-        r = replay(fx / name, smap, db)
-        assert r.frames.get("read", 0) > 0, (name, r.problems)
-
-
-def test_live_gateway_forwards_only_controller_in_charge(smap, db) -> None:
-    chan = f"rta-test-{time.monotonic_ns()}"
-    with (
-        can.Bus(interface="virtual", channel=chan + "in", receive_own_messages=False) as veh,
-        can.Bus(interface="virtual", channel=chan + "in") as gw_in,
-        can.Bus(interface="virtual", channel=chan + "out") as gw_out,
-        can.Bus(interface="virtual", channel=chan + "out") as actuator,
-    ):
-        arb = Arbiter(
-            arbiter_config(
-                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
-            )
-        )
-        gw = CanGateway(smap, db, arb, gw_in, gw_out)
-        try:
-
-            def send_round(v: float) -> None:
-                veh.send(speed_frame(0, v))
-                veh.send(wheel_frame(0, 0xB0, v))
-                veh.send(wheel_frame(0, 0xB2, v))
-                veh.send(can.Message(arbitration_id=0x2E4, data=b"\x01", is_extended_id=False))
-                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
-
-            for _ in range(5):
-                send_round(10.0)
-                time.sleep(0.02)
-                d = gw.poll()
-            assert d.controller == "performant"
-            got = []
-            while (m := actuator.recv(timeout=0.05)) is not None:
-                got.append(m.arbitration_id)
-            assert got and set(got) == {0x2E4}
-            assert gw.counts["suppressed:safety"] >= 4 and gw.counts["forwarded:performant"] >= 4
-            # the speed signal goes silent: stale -> safety in charge, its frames forwarded
-            for _ in range(8):
-                veh.send(can.Message(arbitration_id=0x2E4, data=b"\x01", is_extended_id=False))
-                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
-                time.sleep(0.03)
-                d = gw.poll()
-            assert d.controller == "safety" and arb.fault_counts["stale-input"] >= 1
-            got = []
-            while (m := actuator.recv(timeout=0.05)) is not None:
-                got.append(m.arbitration_id)
-            assert 0x2E5 in got
-        finally:
-            gw.close()
-
-
-def test_live_gateway_silent_controller_goes_stale(smap, db) -> None:
-    chan = f"rta-silent-{time.monotonic_ns()}"
-    with (
-        can.Bus(interface="virtual", channel=chan + "in") as veh,
-        can.Bus(interface="virtual", channel=chan + "in") as gw_in,
-        can.Bus(interface="virtual", channel=chan + "out") as gw_out,
-    ):
-        arb = Arbiter(
-            arbiter_config(
-                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
-            )
-        )
-        gw = CanGateway(smap, db, arb, gw_in, gw_out, max_command_age_ms=100.0)
-        try:
-
-            def sensors() -> None:
-                veh.send(speed_frame(0, 10.0))
-                veh.send(wheel_frame(0, 0xB0, 10.0))
-                veh.send(wheel_frame(0, 0xB2, 10.0))
-
-            for _ in range(5):
-                sensors()
-                veh.send(can.Message(arbitration_id=0x2E4, data=b"\x01", is_extended_id=False))
-                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
-                time.sleep(0.02)
-                d = gw.poll()
-            assert d.controller == "performant"
-            # the performant controller falls silent; the sensors and the safety controller go on
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 0.5:
-                sensors()
-                veh.send(can.Message(arbitration_id=0x2E5, data=b"\x02", is_extended_id=False))
-                time.sleep(0.02)
-                d = gw.poll()
-                if d.controller == "safety":
-                    break
-            took = time.monotonic() - t0
-            assert d.controller == "safety" and d.reason.value == "critical-alarm"
-            assert took < 0.1 + 0.1, took  # within its maximum age (+ a poll and slack)
-        finally:
-            gw.close()
-
-
-def test_replay_cli_report(tmp_path, capsys) -> None:
+def test_replay_cli_report_names_and_outputs(tmp_path, capsys) -> None:
     log = write_log(tmp_path / "d.log", drive())
-    rc = main(
-        [
-            "replay",
-            str(log),
-            "--report",
-            str(tmp_path / "rep"),
-            "--records",
-            str(tmp_path / "r.jsonl"),
-        ]
+    out = tmp_path / "out" / "d.log"
+    rc = main(["replay", str(log), "--report", str(out), "--records", str(tmp_path / "r.jsonl")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "decoded 1200" in text and "not in the map: 1 ids (40 frames)" in text
+    assert "unknown" not in text
+    s = json.loads((tmp_path / "out" / "d.log.json").read_text())
+    assert s["frames"]["decoded"] == 1200 and s["steps"] == 80 and s["exit_code"] == 0
+    assert (tmp_path / "out" / "d.log.png").stat().st_size > 10_000
+    # two reports in one directory do not overwrite each other
+    main(["replay", str(log), "--report", str(tmp_path / "out" / "d.blf")])
+    assert (tmp_path / "out" / "d.blf.json").is_file() and (
+        tmp_path / "out" / "d.log.json"
+    ).is_file()
+    # a name ending in .json is used as it is
+    main(["replay", str(log), "--report", str(tmp_path / "out" / "x.json")])
+    assert (tmp_path / "out" / "x.json").is_file() and (tmp_path / "out" / "x.png").is_file()
+
+
+def test_timeline_has_sources_gaps_and_bands(tmp_path, hmap, hdb) -> None:
+    log = write_log(
+        tmp_path / "g.log",
+        honda_drive(
+            hdb, 8.0, kmh=lambda t: 30.0, gap=(3.0, 5.0), wheel_rl=lambda t, v: v + 8.0 * (t > 6)
+        ),
     )
-    out = capsys.readouterr().out
-    assert rc == 0 and "decoded 1200" in out
-    s = json.loads((tmp_path / "rep.json").read_text())
-    assert s["frames"]["decoded"] == 1200 and s["steps"] == 80
-    assert gzip  # (gzip used implicitly by python-can's .gz writers)
+    rep = replay(log, hmap, hdb)
+    tl = rep.timeline
+    t = tl["t"]
+    assert tl["sources"] == [
+        "xmission",
+        "car_speed",
+        "wheel_fl",
+        "wheel_fr",
+        "wheel_rl",
+        "wheel_rr",
+    ]
+    in_gap = [i for i, x in enumerate(t) if 3.55 <= x <= 4.95]  # > max_gap_s after 2.99
+    # every source's trace and the fused speed are gaps during the data gap, not lines
+    assert all(math.isnan(tl["value"]["wheel_fl"][i]) for i in in_gap)
+    assert all(math.isnan(tl["speed"][i]) for i in in_gap)
+    assert all(tl["verdict"][i] == 3 for i in in_gap)  # UNKNOWN
+    # the fused speed is never negative, and follows 30 km/h outside the gap
+    ok = [v for v in tl["speed"] if not math.isnan(v)]
+    assert min(ok) >= 0 and abs(ok[-1] - 30 * KMH) < 0.3
+    late = [i for i, x in enumerate(t) if x > 6.5]
+    assert all(tl["source_verdict"]["wheel_rl"][i] == 1 for i in late)
+    assert all(tl["source_verdict"]["wheel_fl"][i] == 0 for i in late)
+    from rta_sdk.integrations.can.report import write_report
+
+    js, png = write_report(rep, tmp_path / "rep")
+    assert png.stat().st_size > 10_000 and json.loads(js.read_text())["sources"]["wheel_rl"]
+
+
+def test_pacing_fast_realtime_and_factor(tmp_path, smap, db, capsys) -> None:
+    log = write_log(tmp_path / "d.log", drive(n=60))  # 0.6 s of log
+    t0 = time.perf_counter()
+    assert main(["replay", str(log), "--fast"]) == 0
+    fast = time.perf_counter() - t0
+    rep = replay(log, smap, db, realtime=True)
+    assert rep.pace == "realtime" and rep.wall_s >= 0.59
+    rep2 = replay(log, smap, db, pace=3.0)
+    assert rep2.pace == "3x" and 0.19 <= rep2.wall_s < rep.wall_s
+    assert replay(log, smap, db).wall_s < 0.3 and fast < 3.0
+    assert main(["replay", str(log), "--pace", "0"]) == 2
+    assert "--pace: must be > 0" in capsys.readouterr().err
+
+
+def test_shipped_maps_load_through_importlib_resources() -> None:
+    from importlib import resources
+
+    from rta_sdk.integrations.can import cli
+    from rta_sdk.integrations.can.mapping import shipped_map
+
+    assert "__file__" not in Path(cli.__file__).read_text()
+    for name in ("toyota_speed", "honda_speed"):
+        m = load_map(name)
+        dbc = resolve(m, m.dbc.path)
+        assert isinstance(dbc, resources.abc.Traversable)
+        db, skips = load_dbc(dbc)
+        assert db.messages and skips == []
+        assert shipped_map(name).read_text("utf-8").startswith("#")

@@ -1,80 +1,150 @@
-"""``rta replay``: registered with the rta command through the ``rta_sdk.cli`` entry point."""
+"""``rta replay``: registered with the rta command through the ``rta_sdk.cli`` entry point.
+
+Exit codes: 0 replayed cleanly; 1 replayed, with problems in the data (listed on stderr);
+2 nothing replayed: a usage or input error (missing, empty or unreadable log, unknown
+format, bad map, DBC or config). Only the standard library is imported until the command
+runs, so that ``rta replay --help`` is immediate.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
-DEFAULT_MAP = Path(__file__).parent / "data" / "toyota_speed.toml"
+DEFAULT_MAP = "toyota_speed"  # a shipped map (importlib.resources), see mapping.SHIPPED
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("replay", help="replay a CAN log through the arbiter (extra: can)")
+    p = sub.add_parser(
+        "replay",
+        help="replay a CAN log through the arbiter (extra: can)",
+        description="Replay a CAN log (candump .log, .asc, .blf, .trc, .csv, .mf4; .gz too) "
+        "through the arbiter. Exit codes: 0 clean, 1 replayed with problems in the data, "
+        "2 usage or input error.",
+    )
     p.add_argument("log")
     p.add_argument("--dbc", default=None, help="DBC file (default: the map's)")
-    p.add_argument("--map", default=str(DEFAULT_MAP), help="signal map TOML")
+    p.add_argument(
+        "--map",
+        default=DEFAULT_MAP,
+        help="signal map: a TOML file, or a shipped map's name: toyota_speed (default), "
+        "honda_speed",
+    )
     p.add_argument("--config", default=None, help="arbiter config TOML")
     p.add_argument("--strict-dbc", action="store_true", help="refuse a DBC with any problem")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--fast", action="store_true", help="as fast as possible (default)")
-    g.add_argument("--realtime", action="store_true", help="at the log's pace")
-    p.add_argument("--records", default=None, help="decision records, JSON Lines")
-    p.add_argument("--report", default=None, help="summary JSON and timeline PNG path")
+    g.add_argument(
+        "--fast", action="store_true", help="as fast as possible, no pacing (the default)"
+    )
+    g.add_argument("--realtime", action="store_true", help="paced at the log's own speed")
+    g.add_argument(
+        "--pace", type=float, default=None, metavar="X", help="paced at X times the log's speed"
+    )
+    p.add_argument(
+        "--records", default=None, help="decision records, JSON Lines (the file is truncated)"
+    )
+    p.add_argument("--append-records", action="store_true", help="append to --records instead")
+    p.add_argument(
+        "--report",
+        default=None,
+        metavar="OUT",
+        help="write OUT.json (summary) and OUT.png (timeline, extra: plot)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
+
+
+def _err(msg: str) -> None:
+    print(f"rta replay: {msg}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
     from rta_sdk import ConfigError, RtaError, load_config
 
+    if args.pace is not None and not (args.pace > 0 and args.pace < float("inf")):
+        _err(f"--pace: must be > 0, got {args.pace}")
+        return 2
     from .dbc import load_dbc
     from .mapping import load_map, resolve
-    from .replay import replay, write_report
+    from .replay import replay
 
     try:
         smap = load_map(args.map)
         dbc_path = (
-            Path(args.dbc)
-            if args.dbc
-            else (resolve(smap, smap.dbc.path) if smap.dbc.path else None)
+            args.dbc if args.dbc else (resolve(smap, smap.dbc.path) if smap.dbc.path else None)
         )
         db = None
         if dbc_path is not None:
             db, skips = load_dbc(dbc_path, strict=args.strict_dbc or smap.dbc.strict)
             for skip in skips:
-                print(
-                    f"rta replay: {dbc_path}: skipped line {skip.line}: {skip.reason}",
-                    file=sys.stderr,
-                )
+                _err(f"{dbc_path}: skipped line {skip.line}: {skip.reason}")
         cfg = load_config(args.config) if args.config else None
-        rep = replay(args.log, smap, db, config=cfg, realtime=args.realtime, records=args.records)
+        pace = 1.0 if args.realtime else (args.pace or 0.0)
+        rep = replay(
+            args.log,
+            smap,
+            db,
+            config=cfg,
+            pace=pace,
+            records=args.records,
+            append_records=args.append_records,
+        )
+        if rep.input_error:
+            for p in rep.problems:
+                _err(p)
+            return 2
+        written = []
+        if args.report:
+            from .report import write_report
+
+            written = write_report(rep, args.report)
     except ConfigError as exc:
         for p in exc.problems:
-            print(f"rta replay: {p}", file=sys.stderr)
+            _err(p)
         return 2
     except RtaError as exc:
-        print(f"rta replay: {exc}", file=sys.stderr)
+        _err(str(exc))
         return 2
-    if args.report:
-        for w in write_report(rep, args.report):
-            print(f"wrote {w}")
-    summary = rep.summary()
-    f = summary["frames"]
-    print(
-        f"{rep.log}: {f.get('read', 0)} frames over {rep.log_span_s:.2f} s, "
-        f"decoded {f.get('decoded', 0)}, "
-        f"rejected {f.get('rejected', {})}, unknown ids {len(f.get('unknown_ids', {}))} "
-        f"({f.get('unknown_frames', 0)} frames)"
-    )
-    print(
-        f"steps {rep.steps}; time under {rep.time_under_s}; "
-        f"switches forward {rep.forward_switches}, "
-        f"reverse {rep.reverse_switches}; faults {rep.faults}"
-    )
+    _print_summary(rep)
+    for w in written:
+        print(f"wrote {w}")
     for p in rep.problems:
-        print(f"rta replay: {p}", file=sys.stderr)
-    if getattr(args, "json", False):
-        print(json.dumps(summary))
-    return 1 if rep.partial else 0
+        _err(p)
+    for n in rep.notes:
+        if not n.startswith("speed check re-synchronised"):
+            _err(f"note: {n}")
+    if args.json:
+        print(json.dumps(rep.summary()))
+    return rep.exit_code
+
+
+def _print_summary(rep: Any) -> None:
+    f = rep.frames
+    rejected = f.get("rejected", {})
+    print(
+        f"{rep.log}: {f.get('read', 0)} frames over {rep.log_span_s:g} s ({rep.format}), "
+        f"decoded {f.get('decoded', 0)}, rejected {sum(rejected.values())} {rejected or ''}, "
+        f"not in the map: {len(f.get('not_in_map_ids', {}))} ids "
+        f"({f.get('not_in_map_frames', 0)} frames)"
+        + (f", skipped lines {f['skipped_lines']}" if f.get("skipped_lines") else "")
+    )
+    under = ", ".join(f"{c} {s:g} s" for c, s in rep.time_under_s.items())
+    print(
+        f"steps {rep.steps}; time under: {under or '-'}; switches forward "
+        f"{rep.forward_switches}, reverse {rep.reverse_switches}; faults {rep.faults or '{}'}"
+    )
+    for name, s in rep.sources.items():
+        bad = {k: v for k, v in s["verdicts"].items() if k != "OK"}
+        if not bad:
+            continue
+        faults = ", ".join(f"{k} {v}" for k, v in s["faults"].items())
+        first = s["first_fault_t_s"]
+        print(
+            f"speed source {name}: "
+            + ", ".join(f"{k} {v} steps" for k, v in bad.items())
+            + (f" ({faults})" if faults else "")
+            + (f", first fault at {first:g} s" if first is not None else "")
+            + f", max |off the fused| {s['max_abs_residual_mps']:g} m/s"
+        )

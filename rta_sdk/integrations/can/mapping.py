@@ -14,9 +14,10 @@ message = "SPEED"          # a DBC message and signal ...
 signal = "SPEED"
 unit_factor = 0.2777778    # DBC unit (km/h) -> SI (m/s)
 role = "speed"             # speed | feature | failure
-max_age_ms = 100.0
-checksum = "toyota"        # none | toyota: checked on the message's last byte
-counter = ""               # name of a counter signal in the message, checked to advance
+max_age_ms = 100.0         # rule of thumb: 2-3 periods of its message (docs/can.md)
+checksum = "toyota"        # none | toyota | honda | a plug-in (checks.py), per frame
+counter = ""               # a counter signal of the message: a repeated value is rejected
+noise_mps = 0.316          # the source's noise for the speed check (1 sigma) [m/s]
 
 [[signals]]
 name = "wheel_fl"          # ... or a raw id with a byte layout
@@ -34,17 +35,43 @@ ids = [0x2E4]
 
 [features]                 # constant schema features not on the bus
 road_type = 0.0
+
+[speed_check]              # the Kalman speed check (rta_sdk.monitors.kalman)
+max_gap_s = 0.5            # no speed sample for longer: UNKNOWN, then re-initialised
+
+[gateway]                  # the live gateway only
+max_command_age_ms = 100.0
+timestamps = "host"        # host: frame timestamps on the host's clock; device: own clock
 ```
+
+A shipped map is loaded by name (``load_map("honda_speed")``) through importlib.resources,
+so it works from any install (zip included); its DBC comes with it.
 """
 
 from __future__ import annotations
 
+import math
+import sys
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from rta_sdk import ConfigError, RtaConfig, load_config
-from rta_sdk.config import InputConfig, parse_dataclass, read_toml
+from rta_sdk.config import InputConfig, parse_dataclass
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+PACKAGE = "rta_sdk.integrations.can"
+SHIPPED = {"toyota_speed": "toyota_speed.toml", "honda_speed": "honda_speed.toml"}
+DEFAULT_MAP = "toyota_speed"
+_RESOURCE = "resource:"  # base_dir of a shipped map: inside the package
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,8 +102,9 @@ class SignalConfig:
     feature: str = ""  # for role feature / failure: the schema feature it sets
     max_age_ms: float = 200.0
     safety_relevant: bool = True
-    checksum: Literal["none", "toyota"] = "none"
-    counter: str = ""
+    checksum: str = "none"  # a name in checks.checksum_names()
+    counter: str = ""  # a counter signal of the same DBC message
+    noise_mps: float = 0.316  # 1 sigma, for the speed check [m/s]
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,22 +114,83 @@ class CommandConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SpeedCheckConfig:
+    """The Kalman speed check's settings (see :mod:`rta_sdk.monitors.kalman`)."""
+
+    accel_noise_mps2: float = 2.45  # sigma of the white-noise acceleration (q = sigma^2)
+    window: int = 20
+    stuck_s: float = 1.0
+    stuck_motion_mps: float = 0.5
+    max_gap_s: float = 0.5
+    noise_frac: float = 0.01  # noise growing with speed (tyre radius, calibration)
+    resync_s: float = 0.25
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayConfig:
+    """The live gateway's settings (see :mod:`.gateway`)."""
+
+    max_command_age_ms: float = 100.0
+    timestamps: Literal["host", "device"] = "host"
+    offset_window_s: float = 10.0  # device timestamps: offset = min delay over this window
+    max_clock_ahead_ms: float = 5.0  # host timestamps: a frame from further ahead is counted
+
+
+@dataclass(frozen=True, slots=True)
 class SignalMap:
     dbc: DbcConfig = field(default_factory=DbcConfig)
     step: StepConfig = field(default_factory=StepConfig)
     signals: list[SignalConfig] = field(default_factory=list)
     commands: list[CommandConfig] = field(default_factory=list)
     features: dict[str, float] = field(default_factory=dict)
+    speed_check: SpeedCheckConfig = field(default_factory=SpeedCheckConfig)
+    gateway: GatewayConfig = field(default_factory=GatewayConfig)
     base_dir: str = "."
 
 
-def load_map(path: str | Path) -> SignalMap:
-    p = Path(path)
-    data = read_toml(p)
-    data["base_dir"] = str(p.parent)
-    m = parse_dataclass(SignalMap, data)
+def shipped_map(name: str) -> Traversable:
+    """A map shipped with the package, by name (``toyota_speed``, ``honda_speed``)."""
+    if name not in SHIPPED:
+        raise ConfigError(f"map {name!r}: no such shipped map; shipped: {sorted(SHIPPED)}")
+    return resources.files(PACKAGE) / "data" / SHIPPED[name]
+
+
+def load_map(path: str | Path | Traversable) -> SignalMap:
+    """Load a signal map: a TOML file, or a shipped map's name (see :data:`SHIPPED`)."""
+    from .checks import checksum_names
+
+    if isinstance(path, str) and path in SHIPPED and not Path(path).exists():
+        res = shipped_map(path)
+        origin, base, text = f"{path} (shipped map)", f"{_RESOURCE}data", res.read_text("utf-8")
+    elif isinstance(path, (str, Path)):
+        p = Path(path)
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory, not a signal map")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from exc
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
+        origin, base = str(p), str(p.parent)
+    else:
+        origin, base, text = str(path), f"{_RESOURCE}data", path.read_text("utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML ({exc})") from exc
+    data["base_dir"] = base
+    try:
+        m = parse_dataclass(SignalMap, data)
+    except ConfigError as exc:
+        raise ConfigError([f"{origin}: {x}" for x in exc.problems]) from exc
     problems = []
+    names = checksum_names()
+    seen: dict[str, int] = {}
     for i, s in enumerate(m.signals):
+        if s.name in seen:
+            problems.append(f"signals[{i}].name: {s.name!r} also names signals[{seen[s.name]}]")
+        seen.setdefault(s.name, i)
         if not s.message and s.id < 0:
             problems.append(f"signals[{i}]: give message + signal (DBC) or id + byte layout")
         if s.message and not s.signal:
@@ -110,13 +199,58 @@ def load_map(path: str | Path) -> SignalMap:
             problems.append(f"signals[{i}].feature: required for role {s.role!r}")
         if s.length < 1 or s.length > 8 or s.start_byte < 0 or s.start_byte + s.length > 64:
             problems.append(f"signals[{i}]: byte layout outside the frame")
-        if s.max_age_ms <= 0:
+        if not (s.max_age_ms > 0 and math.isfinite(s.max_age_ms)):
             problems.append(f"signals[{i}].max_age_ms: must be > 0")
-    if m.step.rate_hz <= 0:
+        if s.checksum not in names:
+            problems.append(
+                f"signals[{i}].checksum: unknown algorithm {s.checksum!r}; allowed names: {names}"
+            )
+        if s.counter and not s.message:
+            problems.append(f"signals[{i}].counter: needs a DBC message (message + signal)")
+        if not (s.noise_mps > 0 and math.isfinite(s.noise_mps)):
+            problems.append(f"signals[{i}].noise_mps: must be > 0")
+    problems += _same_frame_checks(m)
+    if not (m.step.rate_hz > 0 and math.isfinite(m.step.rate_hz)):
         problems.append("step.rate_hz: must be > 0")
+    sc = m.speed_check
+    for key in ("accel_noise_mps2", "stuck_s", "stuck_motion_mps", "max_gap_s", "resync_s"):
+        v = getattr(sc, key)
+        if not (v > 0 and math.isfinite(v)):
+            problems.append(f"speed_check.{key}: must be > 0")
+    if sc.window < 2:
+        problems.append("speed_check.window: must be >= 2")
+    if not (0 <= sc.noise_frac < 1):
+        problems.append("speed_check.noise_frac: must be in [0, 1)")
+    gw = m.gateway
+    for key in ("max_command_age_ms", "offset_window_s", "max_clock_ahead_ms"):
+        v = getattr(gw, key)
+        if not (v > 0 and math.isfinite(v)):
+            problems.append(f"gateway.{key}: must be > 0")
+    for i, c in enumerate(m.commands):
+        if not c.ids:
+            problems.append(f"commands[{i}].ids: empty")
     if problems:
-        raise ConfigError([f"{p}: {x}" for x in problems])
+        raise ConfigError([f"{origin}: {x}" for x in problems])
     return m
+
+
+def _same_frame_checks(m: SignalMap) -> list[str]:
+    """Signals of one frame share its checks: they must name the same checksum/counter."""
+    out = []
+    first: dict[str, tuple[int, SignalConfig]] = {}
+    for i, s in enumerate(m.signals):
+        key = f"message {s.message!r}" if s.message else f"id 0x{s.id:X}"
+        if key not in first:
+            first[key] = (i, s)
+            continue
+        j, o = first[key]
+        for attr in ("checksum", "counter"):
+            a, b = getattr(s, attr), getattr(o, attr)
+            if a != b and a and b and "none" not in (a, b):
+                out.append(
+                    f"signals[{i}].{attr}: {a!r} but signals[{j}] of the same {key} says {b!r}"
+                )
+    return out
 
 
 def arbiter_config(m: SignalMap, base: RtaConfig | None = None) -> RtaConfig:
@@ -129,6 +263,15 @@ def arbiter_config(m: SignalMap, base: RtaConfig | None = None) -> RtaConfig:
     return dataclasses.replace(cfg, monitors=dataclasses.replace(cfg.monitors, inputs=inputs))
 
 
-def resolve(m: SignalMap, rel: str) -> Path:
+def resolve(m: SignalMap, rel: str) -> Path | Traversable:
+    """A path named in the map (its DBC): relative to the map's file, or inside the
+    package for a shipped map."""
     q = Path(rel)
-    return q if q.is_absolute() else Path(m.base_dir) / q
+    if q.is_absolute():
+        return q
+    if m.base_dir.startswith(_RESOURCE):
+        res = resources.files(PACKAGE)
+        for part in (*m.base_dir[len(_RESOURCE) :].split("/"), *q.parts):
+            res = res / part
+        return res
+    return Path(m.base_dir) / q

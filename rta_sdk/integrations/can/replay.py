@@ -1,61 +1,151 @@
 """Deterministic replay of recorded CAN drives through the real arbiter (``rta replay``).
 
-The arbiter's clock is driven by the log's timestamps (a fake clock set to log time), and it
-steps at ``step.rate_hz`` of log time with the latest decoded values, so the same log always
-gives the same records. Bad input never ends in a traceback: a missing, unreadable or
-corrupt file, an unknown format, timestamps going backwards or a DBC that matches nothing in
-the log are reported with where they happened, and everything processed up to there is in
-the (partial) report.
+The arbiter's clock is driven by the log's timestamps (a manual clock set to log time), and
+it steps at ``step.rate_hz`` of log time with the latest decoded values, so the same log
+always gives the same records. Step times are whole multiples of the step period counted in
+integer nanoseconds from the log's first frame (``46.65``, never ``46.64999999999949``).
+Between steps frames are only decoded: the arbiter sees every change at the next step.
+
+Bad input never ends in a traceback. :attr:`ReplayReport.exit_code` sorts what happened:
+
+- 0: the log was replayed, every mapped signal decoded, nothing wrong found;
+- 1: replayed, with problems in the data (listed in ``problems``): truncated or corrupt
+  file (what came before the damage is in the report), lines that are not frames skipped,
+  timestamps going backwards (skipped), a map that matches no frame, a mapped message absent
+  from the log or with more than 1 % of its frames rejected by its checks (checksum,
+  counter, length);
+- 2: nothing replayed, the input is unusable: missing, a directory, unreadable, empty, an
+  unknown format, no frame in it, an extra not installed (the command line also uses 2 for
+  a bad map, DBC or config).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-from rta_sdk import Arbiter, RtaConfig
+from rta_sdk import Arbiter, MissingExtraError, RtaConfig
 from rta_sdk.clock import ManualClock
 from rta_sdk.records import RecordWriter
+from rta_sdk.types import Verdict
 
 from .decode import FrameDecoder, ObservationBuilder
+from .logs import SUPPORTED, LogError, LogFile
 from .mapping import SignalMap, arbiter_config
 
-SUPPORTED = (".asc", ".blf", ".csv", ".log", ".trc", ".asc.gz", ".log.gz", ".csv.gz", ".trc.gz")
+__all__ = ["SUPPORTED", "ReplayReport", "replay"]
+
+_NS = 1_000_000_000
+REJECTED_SHARE = 0.01  # more of a message's frames rejected than this: a problem (exit 1)
+
+
+def _r6(x: float) -> float:
+    """A time for people [s]: microseconds, no float noise."""
+    return round(x, 6)
 
 
 @dataclass(slots=True)
 class ReplayReport:
     log: str
+    format: str = ""
     frames: dict[str, Any] = field(default_factory=dict)
+    messages: dict[str, Any] = field(default_factory=dict)  # per mapped frame id
+    sources: dict[str, Any] = field(default_factory=dict)  # per speed source: its verdicts
     steps: int = 0
     time_under_s: dict[str, float] = field(default_factory=dict)
     forward_switches: int = 0
     reverse_switches: int = 0
     faults: dict[str, int] = field(default_factory=dict)
+    reasons: dict[str, int] = field(default_factory=dict)
     timestamps_backwards: int = 0
     first_backwards: str = ""
     problems: list[str] = field(default_factory=list)
-    partial: bool = False
+    notes: list[str] = field(default_factory=list)
+    partial: bool = False  # stopped before the end of the file
+    input_error: bool = False  # nothing replayed
     log_span_s: float = 0.0
     wall_s: float = 0.0
-    timeline: dict[str, list[float]] = field(
-        default_factory=lambda: {"t": [], "speed": [], "controller": [], "alarm": []}
-    )
+    pace: str = "fast"
+    records: str | None = None
+    timeline: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """0 clean, 1 replayed with problems in the data, 2 input unusable (module doc)."""
+        if self.input_error:
+            return 2
+        return 1 if self.problems or self.partial else 0
 
     def summary(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("timeline")
+        d["exit_code"] = self.exit_code
         return d
 
 
-def _suffix(p: Path) -> str:
-    s = "".join(p.suffixes[-2:]).lower() if p.suffix.lower() == ".gz" else p.suffix.lower()
-    return s
+class _Timeline:
+    """Per step: the fused speed, each source's value (NaN when not fresh: a gap), each
+    source's and the combined verdict, the controller in charge, alarms and faults."""
+
+    def __init__(self, sources: list[str], controllers: list[str]) -> None:
+        self.sources = sources
+        self.controllers = controllers
+        self.t: list[float] = []
+        self.speed: list[float] = []
+        self.verdict: list[int] = []
+        self.controller: list[int] = []
+        self.alarm: list[int] = []
+        self.value: dict[str, list[float]] = {s: [] for s in sources}
+        self.source_verdict: dict[str, list[int]] = {s: [] for s in sources}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t": self.t,
+            "speed": self.speed,
+            "verdict": self.verdict,
+            "controller": self.controller,
+            "controllers": self.controllers,
+            "alarm": self.alarm,
+            "sources": self.sources,
+            "value": self.value,
+            "source_verdict": self.source_verdict,
+        }
+
+
+@dataclass(slots=True)
+class _SourceStats:
+    """One speed source over the replay: steps by verdict, faults by kind, the first fault,
+    the largest distance from the fused speed while it was judged [m/s]."""
+
+    verdicts: Counter[str] = field(default_factory=Counter)
+    faults: Counter[str] = field(default_factory=Counter)
+    first_fault_t_s: float | None = None
+    max_abs_residual_mps: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "verdicts": dict(self.verdicts),
+            "faults": dict(self.faults),
+            "first_fault_t_s": self.first_fault_t_s,
+            "max_abs_residual_mps": round(self.max_abs_residual_mps, 3),
+        }
+
+
+def _open_records(path: str | Path, append: bool) -> IO[str]:
+    from rta_sdk import RtaError
+
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return open(p, "a" if append else "w", encoding="utf-8", buffering=1 << 16)
+    except OSError as exc:
+        raise RtaError(f"{p}: cannot write the records ({exc.strerror or exc})") from exc
 
 
 def replay(
@@ -65,64 +155,97 @@ def replay(
     *,
     config: RtaConfig | None = None,
     realtime: bool = False,
+    pace: float = 0.0,
     records: str | Path | None = None,
+    append_records: bool = False,
     progress: Callable[[int], None] | None = None,
+    use_kalman: bool = True,
 ) -> ReplayReport:
-    import can
+    """Replay ``log`` through an arbiter built from ``config`` and the map.
 
+    ``pace``: 0 as fast as possible (the default), 1 at the log's speed (``realtime=True``),
+    2 twice as fast, ... ``records``: decision records written to this file, which is
+    truncated first unless ``append_records``.
+    """
     path = Path(log)
     rep = ReplayReport(log=str(path))
-    if not path.is_file():
-        rep.problems.append(f"{path}: no such file")
-        rep.partial = True
+    if realtime and not pace:
+        pace = 1.0
+    rep.pace = "fast" if not pace else ("realtime" if pace == 1.0 else f"{pace:g}x")
+    try:
+        lf = LogFile(path)
+    except (LogError, MissingExtraError) as exc:
+        rep.problems.append(str(exc))
+        rep.input_error = True
         return rep
-    if _suffix(path) not in SUPPORTED:
-        rep.problems.append(
-            f"{path}: unknown log format {_suffix(path)!r}; supported: {list(SUPPORTED)}"
-        )
-        rep.partial = True
-        return rep
+    rep.format = lf.format + (".gz" if lf.compressed else "")
     cmd_ids = {i: c.controller for c in smap.commands for i in c.ids}
     dec = FrameDecoder(smap, db, cmd_ids)
-    builder = ObservationBuilder(smap, dec)
+    builder = ObservationBuilder(smap, dec, use_kalman=use_kalman)
     cfg = arbiter_config(smap, config)
     clock = ManualClock()
-    writer = RecordWriter(records) if records else None
+    fh = _open_records(records, append_records) if records else None
+    rep.records = str(records) if records else None
+    writer = RecordWriter(fh) if fh is not None else None
     arb = Arbiter(cfg, clock=clock, records=writer)
-    period = 1.0 / smap.step.rate_hz
-    t0: float | None = None
-    last_t = -float("inf")
-    next_step = 0.0
-    last_d = None
-    wall0 = time.perf_counter()
-    n = 0
+    controllers = [c.id for c in cfg.controllers]
+    ctrl_index = {c: i for i, c in enumerate(controllers)}
+    srcs = list(builder.speed_sources)
+    tl = _Timeline(srcs, controllers)
+    max_age_s = {s.name: s.max_age_ms / 1e3 for s in smap.signals}
+    src_stats = {s: _SourceStats() for s in srcs}
+    under: Counter[str] = Counter()
+    period_ns = round(_NS / smap.step.rate_hz)
+    kf = builder.kalman
 
-    def step(t: float) -> None:
-        nonlocal last_d
-        now_ns = int(t * 1e9)
-        cur = clock.now_ns()
-        if now_ns > cur:
-            clock.advance_ns(now_ns - cur)
+    def step(k: int) -> None:
+        t = k * period_ns / _NS
+        clock.set_ns(k * period_ns)
         d = arb.step(builder.observation(t))
-        if last_d is not None:
-            who = last_d.controller
-            rep.time_under_s[who] = rep.time_under_s.get(who, 0.0) + period
-        last_d = d
-        rep.steps += 1
-        tl = rep.timeline
-        tl["t"].append(t)
-        tl["speed"].append(builder._kalman.speed_mps if builder._kalman else 0.0)
-        tl["controller"].append(float([c.id for c in cfg.controllers].index(d.controller)))
-        tl["alarm"].append(1.0 if d.fault or d.reason.value == "critical-alarm" else 0.0)
+        under[d.controller] += 1
+        tl.t.append(t)
+        v = builder.verdict
+        tl.verdict.append(int(v.verdict) if v is not None else -1)
+        tl.speed.append(
+            kf.speed_mps if kf is not None and v is not None and v.verdict is not Verdict.UNKNOWN
+            else math.nan
+        )  # fmt: skip
+        tl.controller.append(ctrl_index.get(d.controller, -1))
+        tl.alarm.append(1 if d.fault or d.reason.value == "critical-alarm" else 0)
+        vals = dec.values
+        for s in srcs:
+            val = vals.get(s)
+            fresh = val is not None and t - val[1] <= max_age_s[s]
+            tl.value[s].append(val[0] if fresh and val is not None else math.nan)
+            a = builder.sources.get(s)
+            lvl = int(a.verdict) if a is not None else -1
+            tl.source_verdict[s].append(lvl)
+            if a is None or kf is None:
+                continue
+            ss = src_stats[s]
+            ss.verdicts[a.verdict.name] += 1
+            state = kf.state[s]
+            if state.fault:
+                ss.faults[state.fault] += 1
+                if ss.first_fault_t_s is None:
+                    ss.first_fault_t_s = t
+            if math.isfinite(state.residual_mps) and (
+                a.verdict is not Verdict.WARNING or state.fault
+            ):
+                ss.max_abs_residual_mps = max(ss.max_abs_residual_mps, abs(state.residual_mps))
 
+    t0: float | None = None
+    last_t = -math.inf
+    k_next = 1
+    next_t = period_ns / _NS
+    n = 0
+    wall0 = time.perf_counter()
+    feed = dec.feed
     try:
-        reader = can.LogReader(str(path))
-        for msg in reader:
+        for ts, fid, data, is_err, is_remote in lf.frames():
             n += 1
-            ts = float(msg.timestamp)
             if t0 is None:
                 t0 = ts
-                next_step = period
             t = ts - t0
             if t < last_t:
                 rep.timestamps_backwards += 1
@@ -130,18 +253,23 @@ def replay(
                     rep.first_backwards = f"frame {n}: t = {t:.6f} s after {last_t:.6f} s"
                 continue
             last_t = t
-            while next_step <= t:
-                step(next_step)
-                next_step += period
-            dec.feed(t, msg.arbitration_id, bytes(msg.data), bool(msg.is_error_frame))
-            if realtime:
-                lag = t - (time.perf_counter() - wall0)
+            while next_t <= t:
+                step(k_next)
+                k_next += 1
+                next_t = k_next * period_ns / _NS
+            if is_remote:
+                dec.stats.frames += 1
+                dec.stats.rejected["remote-frame"] += 1 if fid in dec.specs else 0
+            else:
+                feed(t, fid, data, is_err)
+            if pace:
+                lag = t / pace - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
-            if progress and n % 5000 == 0:
+            if progress is not None and n % 5000 == 0:
                 progress(n)
         if t0 is not None:
-            step(next_step)
+            step(k_next)
     except Exception as exc:  # corrupt or truncated file: keep what was processed
         rep.problems.append(
             f"{path}: stopped at frame {n + 1} ({type(exc).__name__}: {exc}); {n} frames processed"
@@ -149,58 +277,76 @@ def replay(
         rep.partial = True
     finally:
         arb.close()
-        if writer is not None:
-            writer.close()
+        if fh is not None:
+            fh.close()
     rep.wall_s = time.perf_counter() - wall0
-    rep.log_span_s = max(last_t, 0.0)
+    rep.log_span_s = _r6(max(last_t, 0.0))
+    rep.steps = arb.steps
+    rep.time_under_s = {c: under[c] * period_ns / _NS for c in controllers if under[c]}
     rep.frames = dec.stats.to_dict()
     rep.frames["read"] = n
+    rep.frames["skipped_lines"] = lf.skipped_lines
+    rep.messages = dec.frame_report()
     rep.forward_switches = arb.forward_switches
     rep.reverse_switches = arb.reverse_switches
     rep.faults = dict(arb.fault_counts)
-    if n == 0 and not rep.partial:
-        rep.problems.append(f"{path}: no frames")
-        rep.partial = True
-    if n and dec.stats.decoded == 0:
+    rep.reasons = dict(arb.reason_counts)
+    rep.timeline = tl.to_dict()
+    rep.sources = {s: ss.to_dict() for s, ss in src_stats.items()}
+    if kf is not None:
+        rep.notes.append(f"speed check re-synchronised {kf.resyncs} times")
+    _judge(rep, lf, dec, smap, n)
+    return rep
+
+
+def _judge(rep: ReplayReport, lf: LogFile, dec: FrameDecoder, smap: SignalMap, n: int) -> None:
+    """Turn what was seen into problems (exit 1), an input error (exit 2) and notes."""
+    path = rep.log
+    rep.problems += lf.problems
+    if lf.skipped_lines:
         rep.problems.append(
-            f"{path}: none of the {n} frames matched the signal map "
-            f"(mapped ids {[hex(i) for i in sorted(dec.mapped_ids)]}): wrong DBC or map?"
+            f"{path}: {lf.skipped_lines} lines that are not {lf.format} frames were skipped "
+            f"(first: {'; '.join(lf.skipped_examples[:3])})"
         )
+    if n == 0:
+        if not rep.partial:
+            rep.input_error = True
+            rep.problems.insert(0, f"{path}: no CAN frames in the file ({lf.format} format)")
+        return
     if rep.timestamps_backwards:
         rep.problems.append(
             f"{path}: {rep.timestamps_backwards} frames with timestamps going "
             f"backwards were skipped, first at {rep.first_backwards}"
         )
-    return rep
-
-
-def write_report(rep: ReplayReport, out: str | Path) -> list[Path]:
-    o = Path(out)
-    base = o.with_suffix("") if o.suffix == ".json" else o
-    base.parent.mkdir(parents=True, exist_ok=True)
-    js = base.with_suffix(".json")
-    js.write_text(json.dumps(rep.summary(), indent=2) + "\n", encoding="utf-8")
-    written = [js]
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return written
-    tl = rep.timeline
-    fig, ax = plt.subplots(3, 1, figsize=(9, 5), sharex=True)
-    ax[0].plot(tl["t"], tl["speed"])
-    ax[0].set_ylabel("speed [m/s]")
-    ax[1].step(tl["t"], tl["controller"], where="post")
-    ax[1].set_ylabel("controller\n(0 = performant)")
-    ax[2].step(tl["t"], tl["alarm"], where="post", color="r")
-    ax[2].set_ylabel("alarm / fault")
-    ax[2].set_xlabel("log time [s]")
-    ax[0].set_title(Path(rep.log).name)
-    fig.tight_layout()
-    png = base.with_suffix(".png")
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
-    written.append(png)
-    return written
+    if dec.stats.decoded == 0:
+        rep.problems.append(
+            f"{path}: none of the {n} frames matched the signal map "
+            f"(mapped ids {[hex(i) for i in sorted(dec.mapped_ids)]}): wrong DBC or map?"
+        )
+        return
+    for label, m in rep.messages.items():
+        rejected = sum(m["rejected"].values())
+        why = ", ".join(f"{k}: {v}" for k, v in m["rejected"].items())
+        if m["frames"] and not m["decoded"]:
+            rep.problems.append(
+                f"{path}: every one of the {m['frames']} frames of {label} was rejected "
+                f"({why}); signals {m['signals']} never decoded"
+            )
+        elif rejected > REJECTED_SHARE * m["frames"]:
+            rep.problems.append(
+                f"{path}: {rejected} of the {m['frames']} frames of {label} were rejected "
+                f"({why}): more than {REJECTED_SHARE:.0%}"
+            )
+        elif not m["frames"]:
+            rep.problems.append(
+                f"{path}: no frame of {label} in the log; signals {m['signals']} never decoded"
+            )
+        period = m["mean_period_ms"]
+        if period:
+            for s in smap.signals:
+                if s.name in m["signals"] and s.max_age_ms < 1.5 * period:
+                    rep.notes.append(
+                        f"signal {s.name}: max_age_ms {s.max_age_ms:g} is under 1.5 periods of "
+                        f"{label} ({period:.1f} ms in this log): it will go stale between "
+                        "frames (rule of thumb: 2-3 periods)"
+                    )

@@ -1,0 +1,264 @@
+"""Opening CAN logs for replay: format by file name, clear errors, damage found and counted.
+
+Formats (``.gz`` compressed too, for the text formats and BLF):
+
+- candump ``.log`` (``candump -L``) and python-can's ``.csv``: read here, line by line, so that
+  a line that is not a frame is skipped and counted instead of ending the replay (python-can's
+  readers stop at the first bad line); both give the same frames as python-can's readers;
+- ``.asc``, ``.trc``, ``.blf``, ``.mf4``: python-can's readers (MF4 needs asammdf: extra
+  ``mf4``). A python-can reader's warnings about lines it could not parse are counted as
+  skipped lines, not printed.
+
+A BLF file's header carries the file's size and its object count: a file shorter than its
+header says is reported as truncated, with how much is missing, after its frames are read.
+
+:class:`LogError` is raised for a log that cannot be replayed at all: missing, a directory,
+unreadable, empty, an unknown format, not of the format its name says.
+"""
+
+from __future__ import annotations
+
+import base64
+import gzip
+import logging
+import struct
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from rta_sdk import RtaError
+
+FORMATS = {
+    ".log": "candump",
+    ".csv": "csv",
+    ".asc": "asc",
+    ".trc": "trc",
+    ".blf": "blf",
+    ".mf4": "mf4",
+}
+SUPPORTED = (*FORMATS, *(f"{s}.gz" for s in FORMATS if s != ".mf4"))
+_BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
+_CAN_ERR_FLAG = 0x20000000
+_CAN_ERR_BUSERROR = 0x00000080
+_MAX_EXAMPLES = 5
+
+Frame = tuple[float, int, bytes, bool, bool]
+"""(timestamp [s], arbitration id, data, is an error frame, is a remote frame)"""
+
+
+class LogError(RtaError, ValueError):
+    """A log that cannot be replayed at all (the message names the file and why)."""
+
+
+def log_suffix(p: Path) -> str:
+    """``.log``, ``.blf``, ... or ``.log.gz`` for a compressed one (any number of dots)."""
+    sfx = [s.lower() for s in p.suffixes]
+    if sfx and sfx[-1] == ".gz":
+        return "".join(sfx[-2:])
+    return sfx[-1] if sfx else ""
+
+
+class _Captured(logging.Handler):
+    """Collects python-can's reader warnings (lines it could not parse) while we read."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.messages: list[str] = []
+        self.count = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        # warnings, and the TRC reader's lines of a type it does not know (logged as info)
+        if record.levelno < logging.WARNING and "Unsupported type" not in record.msg:
+            return
+        self.count += 1
+        if len(self.messages) < _MAX_EXAMPLES:
+            self.messages.append(record.getMessage()[:200])
+
+
+class LogFile:
+    """One log, checked on opening; :meth:`frames` yields its frames once.
+
+    After iterating: ``skipped_lines`` (with ``skipped_examples``) and ``problems``
+    (truncation found from the BLF header).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        p = Path(path)
+        self.path = p
+        if p.is_dir():
+            raise LogError(f"{p}: is a directory, not a log file")
+        if not p.exists():
+            raise LogError(f"{p}: no such file")
+        sfx = log_suffix(p)
+        base = sfx[:-3] if sfx.endswith(".gz") else sfx
+        if sfx not in SUPPORTED:
+            raise LogError(
+                f"{p}: unknown log format {sfx or '(no suffix)'!r}; supported: {list(SUPPORTED)}"
+            )
+        self.format = FORMATS[base]
+        self.compressed = sfx.endswith(".gz")
+        try:
+            self.size = p.stat().st_size
+            with open(p, "rb") as fh:
+                head = fh.read(_BLF_HEADER.size)
+        except OSError as exc:
+            raise LogError(f"{p}: cannot read ({exc.strerror or exc})") from exc
+        if self.size == 0:
+            raise LogError(f"{p}: empty file (0 bytes), no {self.format} log")
+        self.skipped_lines = 0
+        self.skipped_examples: list[str] = []
+        self.problems: list[str] = []
+        self.frames_read = 0
+        self._blf: tuple[int, int] | None = None  # file size, object count from the header
+        if self.format == "blf" and not self.compressed:
+            self._blf = self._blf_header(head)
+        if self.format == "mf4":
+            from rta_sdk.errors import require
+
+            require("asammdf", "mf4")
+
+    def _blf_header(self, head: bytes) -> tuple[int, int]:
+        if len(head) < _BLF_HEADER.size or head[:4] != b"LOGG":
+            what = (
+                "too short for a BLF header"
+                if len(head) < _BLF_HEADER.size
+                else ("no 'LOGG' signature")
+            )
+            raise LogError(f"{self.path}: not a BLF file ({what}; {self.size} bytes)")
+        h = _BLF_HEADER.unpack(head)
+        return int(h[10]), int(h[12])
+
+    def _skip(self, lineno: int, line: str) -> None:
+        self.skipped_lines += 1
+        if len(self.skipped_examples) < _MAX_EXAMPLES:
+            self.skipped_examples.append(f"line {lineno}: {line.strip()[:80]!r}")
+
+    def _text(self) -> IO[str]:
+        if self.compressed:
+            return gzip.open(self.path, "rt", encoding="utf-8", errors="replace")
+        return open(self.path, encoding="utf-8", errors="replace")
+
+    def frames(self) -> Iterator[Frame]:
+        fmt = self.format
+        if fmt == "candump":
+            gen = self._candump()
+        elif fmt == "csv":
+            gen = self._csv()
+        else:
+            gen = self._python_can()
+        for f in gen:
+            self.frames_read += 1
+            yield f
+        self._check_truncation()
+
+    # -- text formats read here ------------------------------------------------------------
+    def _candump(self) -> Iterator[Frame]:
+        """``(1436509052.249713) can0 123#DEADBEEF [R|T]``; ``##<flags>`` for CAN FD,
+        ``R[dlc]`` for a remote frame; the same frames as python-can's CanutilsLogReader."""
+        with self._text() as fh:
+            for lineno, line in enumerate(fh, start=1):
+                parts = line.split()
+                if not parts:
+                    continue
+                try:
+                    if len(parts) == 4:
+                        if parts[3].lower() not in ("r", "t"):
+                            raise ValueError
+                    elif len(parts) != 3:
+                        raise ValueError
+                    ts_s, frame = parts[0], parts[2]
+                    if ts_s[0] != "(" or ts_s[-1] != ")":
+                        raise ValueError
+                    ts = float(ts_s[1:-1])
+                    i = frame.index("#")
+                    id_s = frame[:i]
+                    cid = int(id_s, 16)
+                    data_s = frame[i + 1 :]
+                    if data_s[:1] == "#":
+                        int(data_s[1])  # the FD flags digit
+                        data_s = data_s[2:]
+                    remote = data_s[:1] in ("r", "R")
+                    data = b"" if remote else bytes.fromhex(data_s)
+                    if remote and len(data_s) > 1:
+                        int(data_s[1:])
+                except (ValueError, IndexError):
+                    self._skip(lineno, line)
+                    continue
+                if cid & _CAN_ERR_FLAG and cid & _CAN_ERR_BUSERROR:
+                    yield ts, 0, b"", True, False
+                else:
+                    yield ts, cid & 0x1FFFFFFF, data, False, remote
+
+    def _csv(self) -> Iterator[Frame]:
+        """python-can's CSV: a header line, then
+        ``timestamp,arbitration_id,extended,remote,error,dlc,data`` (data in base64)."""
+        with self._text() as fh:
+            header = True
+            for lineno, line in enumerate(fh, start=1):
+                if header:
+                    header = False
+                    continue
+                if not line.strip():
+                    continue
+                try:
+                    ts_s, id_s, _ext, remote, error, _dlc, data_s = line.split(",")
+                    ts = float(ts_s)
+                    cid = int(id_s, 16)
+                    data = base64.b64decode(data_s.strip(), validate=True)
+                except (ValueError, TypeError):
+                    self._skip(lineno, line)
+                    continue
+                yield ts, cid, data, error.strip() == "1", remote.strip() == "1"
+
+    # -- python-can's readers --------------------------------------------------------------
+    def _python_can(self) -> Iterator[Frame]:
+        import can
+
+        cap = _Captured()
+        logger = logging.getLogger("can")
+        logger.addHandler(cap)
+        level = logger.level
+        if logger.getEffectiveLevel() > logging.INFO:
+            logger.setLevel(logging.INFO)
+        try:
+            reader: Any
+            if self.compressed:
+                cls: Any = {
+                    "asc": can.ASCReader,
+                    "trc": can.TRCReader,
+                    "blf": can.BLFReader,
+                }[self.format]
+                mode = "rb" if self.format == "blf" else "rt"
+                reader = cls(gzip.open(self.path, mode))
+            else:
+                reader = can.LogReader(str(self.path))
+            with reader:
+                for m in reader:
+                    yield (
+                        m.timestamp,
+                        m.arbitration_id,
+                        m.data,
+                        m.is_error_frame,
+                        m.is_remote_frame,
+                    )
+        finally:
+            logger.removeHandler(cap)
+            logger.setLevel(level)
+            self.skipped_lines += cap.count
+            self.skipped_examples += [f"python-can: {x}" for x in cap.messages]
+
+    def _check_truncation(self) -> None:
+        if self._blf is None:
+            return
+        size, objects = self._blf
+        if size and self.size < size:
+            self.problems.append(
+                f"{self.path}: truncated: {self.size} of the {size} bytes its BLF header "
+                f"announces ({100 * (1 - self.size / size):.1f} % missing; "
+                f"{self.frames_read} frames read of {objects} objects announced)"
+            )
+        elif not size and objects and self.frames_read < objects:
+            self.problems.append(
+                f"{self.path}: {self.frames_read} frames read of the {objects} objects its "
+                "BLF header announces: truncated, or objects of other types"
+            )
