@@ -1,14 +1,36 @@
 """Live CAN adapter: observations from an input bus, the arbiter in the loop, and a gateway
-that re-transmits only the command frames of the controller whose commands are to be
-forwarded now (``Decision.controller``). Every other controller's command frame is suppressed
-and counted; a command frame older than ``max_command_age_ms`` when it would be sent is
-dropped and counted. A controller in charge whose command frames stop (none within
-``max_command_age_ms``) is stale: the ``active_commands`` monitor turns CRITICAL and the
-arbiter switches forward.
+that re-transmits only the command frames of the controller in charge
+(``Decision.controller``).
 
-One owner per bus. Received frames go through a bounded queue (latest frames win when it is
-full, and the overflow is counted). Use as a context manager; works with any python-can
-interface (the tests use ``virtual`` and ``udp_multicast``).
+Event-driven: one thread owns the input bus and blocks in ``recv`` until a frame arrives or
+the next step is due. A command frame is forwarded (or suppressed) the moment it is
+received, judged against the last decision; sensor frames are decoded as they come; the
+arbiter steps at ``step.rate_hz``. A frame that arrives while the arbiter steps waits for
+that step (the step's duration bounds the added latency: see docs/can.md).
+
+Freshness is judged by the frame's own timestamp, not by when the gateway got to it:
+
+- ``timestamps = "host"`` (socketcan, python-can's virtual bus, most USB adapters in
+  python-can): a frame's timestamp is on the host's wall clock, its age is
+  ``time.time() - timestamp``; a frame stamped more than ``max_clock_ahead_ms`` in the
+  future means the clocks disagree: it is counted (``clock-ahead``) and taken as new.
+- ``timestamps = "device"`` (an interface with its own clock): the offset between the two
+  clocks is estimated as the smallest ``time.time() - timestamp`` seen over the last
+  ``offset_window_s`` (the least-delayed frame defines "no delay"); a frame's age is its
+  ``time.time() - timestamp`` minus that offset. Ages are then under-estimated by the
+  smallest transit delay (well under a millisecond on a local bus), and a drift between the
+  clocks is followed within the window.
+
+Frames already queued when :meth:`run` starts (a backlog, e.g. from opening the buses
+before the gateway, as the docs' start-up order does) are drained first and counted as
+``stale-at-start``: none of them is forwarded, none is decoded. A command frame older than
+``max_command_age_ms`` when it is received is dropped (``stale-command``). A controller in
+charge (or warming up to take over) with no command frame within ``max_command_age_ms`` is
+stale: the ``active_commands`` monitor turns CRITICAL and the arbiter switches forward.
+Until the first decision, only the safety controller's frames are forwarded.
+
+One owner per bus; use as a context manager; works with any python-can interface (the
+tests use ``virtual``).
 """
 
 from __future__ import annotations
@@ -17,14 +39,34 @@ import dataclasses
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
-from rta_sdk import Arbiter, Decision
+from rta_sdk import Arbiter, Decision, RtaError
 from rta_sdk.types import Assessment, Verdict
 
 from .decode import FrameDecoder, ObservationBuilder
 from .mapping import SignalMap
+
+ACTIVE_COMMANDS = "active_commands"  # the monitor on the controllers' command frames
+
+
+class _MinWindow:
+    """The minimum of the values of the last ``window_s`` seconds (a monotonic deque)."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._q: deque[tuple[float, float]] = deque()
+
+    def add(self, t: float, v: float) -> float:
+        q = self._q
+        while q and q[-1][1] >= v:
+            q.pop()
+        q.append((t, v))
+        while q[0][0] < t - self.window_s:
+            q.popleft()
+        return q[0][1]
 
 
 class CanGateway:
@@ -36,97 +78,163 @@ class CanGateway:
         bus_in: Any,
         bus_out: Any,
         *,
-        max_command_age_ms: float = 100.0,
-        queue_size: int = 4096,
+        max_command_age_ms: float | None = None,
+        timestamps: str | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        mono_clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        import can
-
+        gw = smap.gateway
         self.map = smap
         self.arbiter = arbiter
         self.bus_in, self.bus_out = bus_in, bus_out
         self._cmd = {i: c.controller for c in smap.commands for i in c.ids}
         self.decoder = FrameDecoder(smap, db, self._cmd)
         self.builder = ObservationBuilder(smap, self.decoder)
-        self.max_cmd_age_s = max_command_age_ms / 1e3
-        self._q: deque[Any] = deque(maxlen=queue_size)
-        self._lock = threading.Lock()
-        self._last_cmd: dict[str, float] = {}
+        age_ms = gw.max_command_age_ms if max_command_age_ms is None else max_command_age_ms
+        self.max_cmd_age_s = age_ms / 1e3
+        self.timestamps = timestamps or gw.timestamps
+        if self.timestamps not in ("host", "device"):
+            raise RtaError(f"timestamps: {self.timestamps!r}; allowed: ['host', 'device']")
+        self._ahead_s = gw.max_clock_ahead_ms / 1e3
+        self._offset = _MinWindow(gw.offset_window_s)
+        self._wall, self._mono = wall_clock, mono_clock
+        self._t0 = mono_clock()
+        self._last_cmd: dict[str, float] = {}  # controller -> frame time [s, gateway time]
         self.counts: Counter[str] = Counter()
         self.decision: Decision | None = None
+        self._in_charge = arbiter.controllers[-1].id  # the safety controller, until decided
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._t0 = time.monotonic()
-        self._notifier = can.Notifier(bus_in, [self._on_frame], timeout=0.05)
+        self._error: BaseException | None = None
+        self.period_s = 1.0 / smap.step.rate_hz
 
-    def _on_frame(self, msg: Any) -> None:
-        with self._lock:
-            if len(self._q) == self._q.maxlen:
-                self.counts["queue-overflow"] += 1
-            self._q.append((time.monotonic(), msg))
-
+    # -- time ----------------------------------------------------------------------------
     def now(self) -> float:
-        return time.monotonic() - self._t0
+        """Gateway time [s]: monotonic, from the gateway's creation."""
+        return self._mono() - self._t0
 
-    def poll(self) -> Decision:
-        """Process queued frames, step the arbiter once, forward allowed commands."""
-        with self._lock:
-            items = list(self._q)
-            self._q.clear()
-        cmds = []
-        for rx, msg in items:
-            t = rx - self._t0
-            if msg.arbitration_id in self._cmd:
-                cmds.append((rx, msg))
-            self.decoder.feed(t, msg.arbitration_id, bytes(msg.data), bool(msg.is_error_frame))
-        now = time.monotonic()
-        for rx, msg in cmds:
-            self._last_cmd[self._cmd[msg.arbitration_id]] = rx
-        obs = self.builder.observation(self.now())
-        # the controller in charge (and one warming up to take over) must be sending its
-        # command frames: a silent one is stale, and forces the forward switch
+    def frame_time(self, msg: Any) -> float:
+        """When ``msg`` was sent, in gateway time [s] (see the module doc for the rule)."""
+        wall, mono = self._wall(), self._mono()
+        raw = wall - float(msg.timestamp)
+        if self.timestamps == "host":
+            if raw < -self._ahead_s:
+                self.counts["clock-ahead"] += 1
+            delay = max(raw, 0.0)
+        else:
+            delay = raw - self._offset.add(mono, raw)
+        return mono - self._t0 - delay
+
+    # -- frames --------------------------------------------------------------------------
+    def handle(self, msg: Any) -> None:
+        """One received frame: forward or suppress a command frame now; decode the rest."""
+        fid = msg.arbitration_id
+        t = self.frame_time(msg)
+        owner = self._cmd.get(fid)
+        if owner is not None:
+            self._last_cmd[owner] = max(t, self._last_cmd.get(owner, t))
+            if owner != self._in_charge:
+                self.counts[f"suppressed:{owner}"] += 1
+            elif self.now() - t > self.max_cmd_age_s:
+                self.counts["stale-command"] += 1
+            else:
+                try:
+                    self.bus_out.send(msg)
+                except Exception:  # a full or failed output bus: counted, never a crash
+                    self.counts["send-error"] += 1
+                else:
+                    self.counts[f"forwarded:{owner}"] += 1
+            return
+        self.decoder.feed(t, fid, bytes(msg.data), bool(msg.is_error_frame))
+
+    def drain_backlog(self) -> int:
+        """Drop (and count) every frame already queued on the input bus."""
+        n = 0
+        while self.bus_in.recv(timeout=0) is not None:
+            n += 1
+        self.counts["stale-at-start"] += n
+        return n
+
+    # -- decisions -----------------------------------------------------------------------
+    def step(self) -> Decision:
+        """Step the arbiter once on the latest values (and the command frames' freshness)."""
+        now = self.now()
+        obs = self.builder.observation(now)
         prev = self.decision
         need = {self.arbiter.active} | (
             {prev.shadow} if prev is not None and prev.shadow else set()
         )
         fresh = all(now - self._last_cmd.get(c, -1e9) <= self.max_cmd_age_s for c in need)
         mons = dict(obs.monitors)
-        mons["active_commands"] = Assessment(
+        oldest = min((now - self._last_cmd.get(c, -1e9) for c in need), default=0.0)
+        mons[ACTIVE_COMMANDS] = Assessment(
             Verdict.OK if fresh else Verdict.CRITICAL,
-            0.0,
-            "command frames fresh" if fresh else f"no fresh command frames from {sorted(need)}",
+            self.max_cmd_age_s - max(now - self._last_cmd.get(c, -1e9) for c in need),
+            "command frames fresh"
+            if fresh
+            else f"no fresh command frames from {sorted(need)} (oldest {oldest:.3f} s)",
         )
         d = self.arbiter.step(dataclasses.replace(obs, monitors=mons))
         self.decision = d
-        for rx, msg in cmds:
-            owner = self._cmd[msg.arbitration_id]
-            if owner != d.controller:
-                self.counts[f"suppressed:{owner}"] += 1
-            elif now - rx > self.max_cmd_age_s:
-                self.counts["stale-command"] += 1
-            else:
-                self.bus_out.send(msg)
-                self.counts[f"forwarded:{owner}"] += 1
+        self._in_charge = d.controller
         return d
 
-    def run(self, rate_hz: float | None = None) -> None:
-        """Poll at ``rate_hz`` (default: the map's step rate) in a thread until closed."""
+    def poll(self) -> Decision:
+        """Handle every frame already received, then step once (for callers that drive the
+        gateway themselves; :meth:`run` does this continuously)."""
+        if self._thread is not None:
+            raise RtaError("the gateway is running in its thread; poll() is for manual use")
+        while (msg := self.bus_in.recv(timeout=0)) is not None:
+            self.handle(msg)
+        return self.step()
+
+    def run(self, rate_hz: float | None = None, *, drain: bool = True) -> None:
+        """Serve in a thread until :meth:`close`: drain the backlog, then handle frames as
+        they arrive and step at ``rate_hz`` (default: the map's ``step.rate_hz``)."""
+        if self._thread is not None:
+            raise RtaError("the gateway is already running")
         period = 1.0 / (rate_hz or self.map.step.rate_hz)
-
-        def loop() -> None:
-            nxt = time.monotonic()
-            while not self._stop.is_set():
-                self.poll()
-                nxt += period
-                self._stop.wait(max(0.0, nxt - time.monotonic()))
-
-        self._thread = threading.Thread(target=loop, name="rta-can-gateway", daemon=True)
+        if drain:
+            self.drain_backlog()
+        self._thread = threading.Thread(
+            target=self._serve, args=(period,), name="rta-can-gateway", daemon=True
+        )
         self._thread.start()
+
+    def _serve(self, period: float) -> None:
+        mono = self._mono
+        recv, handle = self.bus_in.recv, self.handle
+        next_step = mono()
+        try:
+            while not self._stop.is_set():
+                wait = next_step - mono()
+                msg = recv(timeout=wait) if wait > 0 else recv(timeout=0)
+                if msg is not None:
+                    handle(msg)
+                now = mono()
+                if now >= next_step:
+                    self.step()
+                    next_step += period
+                    if now - next_step > period:  # fell behind: skip, do not burst
+                        self.counts["late-step"] += 1
+                        next_step = now + period
+        except Exception as exc:  # the bus went away: stop serving, say why on close()
+            self._error = exc
+            self.counts["serve-error"] += 1
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def error(self) -> BaseException | None:
+        """What stopped the serving thread, if anything did."""
+        return self._error
 
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        self._notifier.stop()
         self.arbiter.close()
 
     def __enter__(self) -> CanGateway:
