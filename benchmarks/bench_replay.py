@@ -1,38 +1,43 @@
-"""CAN replay throughput: `rta replay` (DBC decoding, checks, Kalman fusion, arbitration at
-20 Hz) against bare python-can LogReader iteration over the same file, in the same run.
-Also the live gateway's frame-in to frame-out latency on python-can's virtual bus.
+"""CAN replay throughput: `replay()` (log reading, DBC decoding with checksum and counter
+checks, the Kalman speed check on every source, the arbiter at 20 Hz of log time) against a
+bare python-can LogReader iterating over the same file, in the same run; and the start-up
+time of the `rta replay` command.
 
-    python benchmarks/bench_replay.py [--log FILE] [--repeat 5]
+    python benchmarks/bench_replay.py [--repeat 3] [--seconds 60]
+
+Arbiters: the default dynamic-simplex config (ONNX surrogate, MCTS planner: "planner on")
+and d-myopic (the same with myopic reverse decisions: "planner off"). Every figure is the
+median of ``--repeat`` runs; a replay's time includes building the arbiter (loading its
+ONNX models). Logs: synthetic Honda drives written with python-can's writers (an eventful
+one: a 1 s silence of every speed frame each 15 s and a wheel offset for 10 s, so that the
+arbiter switches and the planner plans; a steady one), the worst case (every frame mapped),
+and the real Scion xB candump from ../shared when present.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import can
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_can import DBC, MAP, drive, write_log
+from test_can import DBC, MAP, drive, honda_db, honda_drive, write_log
 
-from rta_sdk import Arbiter
 from rta_sdk.config import config_from_mapping
 from rta_sdk.integrations.can.dbc import load_dbc
-from rta_sdk.integrations.can.gateway import CanGateway
-from rta_sdk.integrations.can.mapping import arbiter_config, load_map
+from rta_sdk.integrations.can.mapping import load_map
 from rta_sdk.integrations.can.replay import replay
 
-SCION = (
-    Path(__file__).resolve().parents[2]
-    / "shared"
-    / "data"
-    / "can"
-    / "real_vehicle"
-    / "scion_xb_mphlog.log"
-)
+ROOT = Path(__file__).resolve().parents[1]
+SCION = ROOT.parent / "shared" / "data" / "can" / "real_vehicle" / "scion_xb_mphlog.log"
+SPEED_IDS = (0x158, 0x1D0, 0x309)
 
 
 def bare(path: Path) -> int:
@@ -42,69 +47,99 @@ def bare(path: Path) -> int:
     return n
 
 
+def eventful(db, seconds: float) -> list[can.Message]:
+    msgs = honda_drive(
+        db,
+        seconds,
+        kmh=lambda t: 40.0 + 20.0 * ((t % 20) > 10),
+        wheel_rl=lambda t, v: v + (3.0 if 25 < t < 35 else 0.0),
+        background=40,
+    )
+    return [
+        m for m in msgs if not (m.arbitration_id in SPEED_IDS and (m.timestamp - 1.6e9) % 15 > 14)
+    ]
+
+
+def median_time(fn, repeat: int) -> float:
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def startup(repeat: int, small_log: Path) -> tuple[float, float]:
+    rta = [sys.executable, "-m", "rta_sdk"]
+    help_s = median_time(
+        lambda: subprocess.run([*rta, "replay", "--help"], capture_output=True, check=True), repeat
+    )
+    small_s = median_time(
+        lambda: subprocess.run([*rta, "replay", str(small_log)], capture_output=True, check=False),
+        repeat,
+    )
+    return help_s, small_s
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args()
-    smap = load_map(MAP)
-    db = load_dbc(DBC)[0]
-    import tempfile
-
-    tmp = Path(tempfile.mkdtemp())
-    logs = {"synthetic candump, 100k frames": write_log(tmp / "big.log", drive(n=33_000))}
-    if SCION.is_file():
-        logs["real Scion xB candump (shared)"] = SCION
-    print(
-        "| log | frames | bare LogReader frames/s | rta replay frames/s (loop) | ratio | rta replay incl. setup frames/s |\n|---|---|---|---|---|---|"
-    )
-    for name, path in logs.items():
-        tb, tr, tl = [], [], []
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            n = bare(path)
-            tb.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            rep = replay(path, smap, db)
-            tr.append(time.perf_counter() - t0)
-            tl.append(rep.wall_s)
-        fb, fr, fl = n / np.median(tb), n / np.median(tr), n / np.median(tl)
-        print(f"| {name} | {n} | {fb:,.0f} | {fl:,.0f} | {fl / fb:.2f} | {fr:,.0f} |")
-    # live gateway latency: command frame in -> forwarded frame out
-    chan = f"bench-{time.monotonic_ns()}"
-    with (
-        can.Bus(interface="virtual", channel=chan + "i") as veh,
-        can.Bus(interface="virtual", channel=chan + "i") as gin,
-        can.Bus(interface="virtual", channel=chan + "o") as gout,
-        can.Bus(interface="virtual", channel=chan + "o") as act,
-    ):
-        arb = Arbiter(
-            arbiter_config(
-                smap, config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
-            )
+    print(f"load average at start: {os.getloadavg()}")
+    hdb = honda_db()
+    hmap = load_map("honda_speed")
+    tmap, tdb = load_map(MAP), load_dbc(DBC)[0]
+    tmp = Path(tempfile.mkdtemp(prefix="rta-bench-"))
+    ev = eventful(hdb, args.seconds)
+    steady = honda_drive(hdb, args.seconds, kmh=lambda t: 50.0, background=40)
+    worst = drive(n=round(args.seconds * 100) * 6)
+    logs: list[tuple[str, Path, object, object]] = []
+    for fmt in ("log", "blf", "asc"):
+        logs.append((f"Honda eventful {fmt}", write_log(tmp / f"ev.{fmt}", ev), hmap, hdb))
+    logs.append(("Honda steady blf", write_log(tmp / "steady.blf", steady), hmap, hdb))
+    for fmt in ("log", "blf"):
+        logs.append(
+            (f"every frame mapped {fmt}", write_log(tmp / f"worst.{fmt}", worst), tmap, tdb)
         )
-        gw = CanGateway(smap, db, arb, gin, gout)
-        from test_can import speed_frame, wheel_frame
-
-        lat = []
-        for i in range(300):
-            veh.send(speed_frame(0, 10.0))
-            veh.send(wheel_frame(0, 0xB0, 10.0))
-            veh.send(wheel_frame(0, 0xB2, 10.0))
-            t0 = time.perf_counter()
-            veh.send(
-                can.Message(arbitration_id=0x2E4, data=i.to_bytes(2, "big"), is_extended_id=False)
-            )
-            while gw._q.__len__() < 4:
-                time.sleep(0.0001)
-            gw.poll()
-            m = act.recv(timeout=0.5)
-            if m is not None and i > 5:
-                lat.append((time.perf_counter() - t0) * 1e6)
-        gw.close()
+    if SCION.is_file():
+        logs.append(("real Scion xB candump (shared)", SCION, tmap, tdb))
+    configs = {
+        "planner on (dynamic-simplex)": config_from_mapping({"strategy": "dynamic-simplex"}),
+        "planner off (d-myopic)": config_from_mapping({"strategy": "d-myopic"}),
+    }
     print(
-        f"\nlive gateway, command frame in -> out (virtual bus, Notifier thread, one poll): "
-        f"p50 {np.percentile(lat, 50):.0f} us, p99 {np.percentile(lat, 99):.0f} us, n={len(lat)}"
+        "\n| log | frames | bare LogReader frames/s | arbiter | replay frames/s | ratio | "
+        "switches fwd/rev | reverse decisions |\n|---|---|---|---|---|---|---|---|"
     )
+    for name, path, smap, db in logs:
+        n = bare(path)
+        for cname, cfg in configs.items():
+            tb, tr = [], []
+            rep = None
+            for _ in range(args.repeat):  # interleaved, so that the load hits both alike
+                t0 = time.perf_counter()
+                bare(path)
+                tb.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                rep = replay(path, smap, db, config=cfg)
+                tr.append(time.perf_counter() - t0)
+            fb, fr = n / statistics.median(tb), n / statistics.median(tr)
+            assert rep is not None
+            rev = rep.reasons.get("reverse-requested", 0) + rep.reasons.get("planner-keep", 0)
+            print(
+                f"| {name} | {n:,} | {fb:,.0f} | {cname} | {fr:,.0f} | {fr / fb:.2f} | "
+                f"{rep.forward_switches}/{rep.reverse_switches} | {rev} |",
+                flush=True,
+            )
+    small = write_log(tmp / "small.log", drive(n=200))
+    help_s, small_s = startup(args.repeat, small)
+    print(
+        f"\n`rta replay --help`: {help_s:.2f} s; `rta replay` of a 2 s candump log "
+        f"(600 frames, default map and arbiter): {small_s:.2f} s (medians of {args.repeat}, "
+        "whole process)"
+    )
+    print(f"load average at end: {os.getloadavg()}")
 
 
 if __name__ == "__main__":

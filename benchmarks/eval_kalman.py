@@ -4,6 +4,9 @@ Sources: SPEED (0xB4, decoded with cantools and the Toyota DBC, km/h) and four w
 from 0xB0 / 0xB2 (not in the DBC: big-endian 16-bit words, 0.01 km/h, bytes 0-1 and 2-3,
 checked against SPEED in docs/monitors.md). Faults injected into SPEED from a random time:
 a spike (+/-15 km/h, one sample), a drift (bias growing 3 km/h per s) or a stuck value.
+Two regressions on the same timing: every source at a steady 30 km/h (must never be judged
+faulty: the old filter called it stuck from t = 1 s on), and a 3 s gap without any sample
+(must be UNKNOWN, not extrapolated, and nobody condemned when the samples come back).
 
     python benchmarks/eval_kalman.py [--trials 200]
 """
@@ -17,6 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from rta_sdk.monitors.kalman import SpeedEstimator
+from rta_sdk.types import Verdict
+
+SOURCES = ["speed", "front_left", "front_right", "rear_left", "rear_right"]
 
 CAN = Path(__file__).resolve().parents[2] / "shared" / "data" / "can"
 KMH = 1 / 3.6
@@ -41,7 +47,7 @@ def load_events(log: Path, dbc: Path) -> list[tuple[float, dict[str, float]]]:
 
 
 def run(events, fault: str | None, t_fault: float, rng) -> tuple[list[float], float | None]:
-    est = SpeedEstimator(["speed", "front_left", "front_right", "rear_left", "rear_right"])
+    est = SpeedEstimator(SOURCES)
     t0 = events[0][0]
     false_flags: list[float] = []
     detected = None
@@ -72,6 +78,43 @@ def run(events, fault: str | None, t_fault: float, rng) -> tuple[list[float], fl
             elif onset:
                 false_flags.append(t)  # a fault episode on a healthy source
     return false_flags, detected
+
+
+def steady(events) -> dict[str, object]:
+    """Every source at 30 km/h, on the real log's timing: fault flags (must be none)."""
+    est = SpeedEstimator(SOURCES)
+    t0 = events[0][0]
+    flags = 0
+    for ts, meas in events:
+        st = est.update(ts - t0, dict.fromkeys(meas, 30 * KMH))
+        flags += sum(1 for s in meas if st[s].fault)
+    return {"samples": len(events), "fault_flags": flags}
+
+
+def gap(events, start: float = 4.0, length: float = 3.0) -> dict[str, object]:
+    """The real log without any sample in [start, start + length) s, assessed at 20 Hz."""
+    est = SpeedEstimator(SOURCES)
+    t0 = events[0][0]
+    kept = [(ts - t0, m) for ts, m in events if not start <= ts - t0 < start + length]
+    i, unknown, held, after = 0, 0, [], 0
+    for k in range(int((kept[-1][0]) * 20)):
+        t = k * 0.05
+        batch: dict[str, float] = {}
+        while i < len(kept) and kept[i][0] <= t:
+            batch.update(kept[i][1])
+            i += 1
+        a = est.assess({"t_s": t, "speeds": batch}, t)
+        if start <= t < start + length:
+            unknown += a.verdict is Verdict.UNKNOWN
+            held.append(est.speed_mps)
+        elif start + length <= t < start + length + 0.5:
+            after += sum(1 for s in batch if est.state[s].fault)
+    return {
+        "steps_in_gap": len(held),
+        "unknown_steps": unknown,  # the first max_gap_s (0.5 s) of the gap is still judged
+        "fused_speed_moved_in_gap_mps": float(max(held) - min(held)) if held else 0.0,
+        "fault_flags_in_the_0.5_s_after": after,
+    }
 
 
 def main() -> None:
@@ -107,6 +150,8 @@ def main() -> None:
             "p90_delay_s": float(np.percentile(delays, 90)) if delays else None,
             "false_alarm_episodes_per_trial": ff / args.trials,
         }
+    res["steady_30kmh"] = steady(events)
+    res["gap_3s"] = gap(events)
     print(json.dumps(res, indent=2))
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "kalman_eval.json").write_text(json.dumps(res, indent=2) + "\n")

@@ -168,3 +168,20 @@ def test_shared_toyota_and_hyundai(shared_data) -> None:
     assert [s.line for s in skips] == [1659, 1660]
     assert skips[0].reason.startswith("CM_ statement: invalid syntax at column 5: CM_ >>!<<145")
     assert len(db.messages) == 146 and db.get_message_by_name("WHL_SPD11") is not None
+
+
+@pytest.mark.slow
+def test_every_line_broken_every_way(tmp_path) -> None:
+    lines = HONDA.splitlines()
+    for i in range(len(lines)):
+        for junk in ('"', "SG_ ???", "BO_ x", ";;", 'CM_ "x', "@@@ 1|2"):
+            broken = list(lines)
+            broken[i] = broken[i][: len(broken[i]) // 2] + junk
+            p = tmp_path / "x.dbc"
+            p.write_text("\n".join(broken) + "\n")
+            try:
+                db, _ = load_dbc(p)
+            except DbcError:
+                assert i < 12, (i, broken[i])
+                continue
+            assert len(db.messages) >= 3, (i, broken[i])

@@ -108,6 +108,7 @@ class SpeedEstimator:
         self.resync_s = resync_s
         self.offset_after = offset_after
         self._r0 = statistics.median(self._r.values()) if self._r else 0.1
+        self._ok_detail = {s: f"{s}: within the gate" for s in self.sources}
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -350,18 +351,15 @@ class SpeedEstimator:
                     f"{s}: {st.fault}, {st.value_mps:.2f} m/s is {st.residual_mps:+.2f} m/s "
                     f"off the fused {fused:.2f} m/s ({why})",
                 )
-            else:
-                out[s] = Assessment(
-                    Verdict.OK,
-                    margin,
-                    f"{s}: {st.value_mps:.2f} m/s, {st.residual_mps:+.2f} m/s from the fused",
-                )
+            else:  # the margin says how far inside the gate; no text to format each step
+                out[s] = Assessment(Verdict.OK, margin, self._ok_detail[s])
         return out
 
-    def verdict(self, now_s: float) -> Assessment:
+    def verdict(self, now_s: float, per: Mapping[str, Assessment] | None = None) -> Assessment:
         """The combined verdict: UNKNOWN with no sample within ``max_gap_s``, CRITICAL
         with no healthy source, WARNING with some faulty or silent, else OK. The margin is
-        the number of healthy sources (-1 when none)."""
+        the number of healthy sources (-1 when none). ``per``: :meth:`source_assessments`
+        at ``now_s``, if the caller has them already."""
         age = self.last_sample_age_s(now_s)
         if not self.initialised or age > self.max_gap_s:
             what = (
@@ -370,7 +368,8 @@ class SpeedEstimator:
                 else (f"no speed sample for {age:.2f} s (max_gap_s {self.max_gap_s:g}): not judged")
             )
             return Assessment(Verdict.UNKNOWN, 0.0, what)
-        per = self.source_assessments(now_s)
+        if per is None:
+            per = self.source_assessments(now_s)
         healthy = [s for s, a in per.items() if a.verdict is Verdict.OK]
         bad = [a.detail for a in per.values() if a.verdict is not Verdict.OK]
         if not healthy:

@@ -36,6 +36,9 @@ def toyota_checksum(frame_id: int, data: bytes) -> int:
     return s & 0xFF
 
 
+_NIBBLES = bytes((b & 0xF) + (b >> 4) for b in range(256))  # a byte's two nibbles, summed
+
+
 def honda_checksum(frame_id: int, data: bytes) -> int:
     """opendbc's Honda checksum of ``data`` (carried in the low nibble of its last byte)."""
     s = 0
@@ -43,11 +46,9 @@ def honda_checksum(frame_id: int, data: bytes) -> int:
     while a:
         s += a & 0xF
         a >>= 4
-    last = len(data) - 1
-    for i, x in enumerate(data):
-        if i == last:
-            x >>= 4  # the checksum nibble is not part of its own sum
-        s += (x & 0xF) + (x >> 4)
+    if data:
+        # every nibble of the payload but the checksum nibble itself (the last one)
+        s += sum(data[:-1].translate(_NIBBLES)) + (data[-1] >> 4)
     s = 8 - s
     if frame_id > 0x7FF:
         s += 3

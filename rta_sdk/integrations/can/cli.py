@@ -9,8 +9,10 @@ runs, so that ``rta replay --help`` is immediate.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from typing import Any
 
 DEFAULT_MAP = "toyota_speed"  # a shipped map (importlib.resources), see mapping.SHIPPED
@@ -60,6 +62,25 @@ def _err(msg: str) -> None:
     print(f"rta replay: {msg}", file=sys.stderr)
 
 
+@contextlib.contextmanager
+def _python_can_without_mf4(log: str) -> Iterator[None]:
+    """python-can imports asammdf whenever it is installed (extra ``mf4``: about half a
+    second), for its MF4 reader only. This command is its own process, and a log that is not
+    MF4 does not need it: hide asammdf while python-can is first imported (cantools imports
+    it), so that a small replay starts in well under a second either way."""
+    if "can" in sys.modules or ".mf4" in log.lower()[-4:] or "asammdf" in sys.modules:
+        yield
+        return
+    sys.modules["asammdf"] = None  # type: ignore[assignment]  # import asammdf -> ImportError
+    try:
+        import can  # noqa: F401
+    except ImportError:
+        pass
+    finally:
+        del sys.modules["asammdf"]
+    yield
+
+
 def run(args: argparse.Namespace) -> int:
     from rta_sdk import ConfigError, RtaError, load_config
 
@@ -77,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         )
         db = None
         if dbc_path is not None:
-            db, skips = load_dbc(dbc_path, strict=args.strict_dbc or smap.dbc.strict)
+            with _python_can_without_mf4(args.log):
+                db, skips = load_dbc(dbc_path, strict=args.strict_dbc or smap.dbc.strict)
             for skip in skips:
                 _err(f"{dbc_path}: skipped line {skip.line}: {skip.reason}")
         cfg = load_config(args.config) if args.config else None

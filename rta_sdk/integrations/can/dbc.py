@@ -50,6 +50,7 @@ _SEMI = frozenset(
     }
 )  # fmt: skip
 _ONE_LINE = frozenset({"VERSION", "BS_", "BU_", "BO_", "SG_"})
+_TOP = _SEMI | _ONE_LINE | {"NS_"}
 _KEYWORD = re.compile(r"^([A-Z][A-Z_]*)(?=[\s:]|$)")
 
 
@@ -88,7 +89,7 @@ def _semicolon_end(lines: list[str], start: int) -> tuple[int, bool]:
         line = lines[i]
         if i > start and not in_str and _KEYWORD.match(line):
             return i - 1, False
-        if i > start and in_str and _KEYWORD.match(line) and line.split()[0] in _SEMI | {"BO_"}:
+        if i > start and in_str and (k := _KEYWORD.match(line)) and k.group(1) in _TOP:
             return i - 1, False  # an unbalanced quote: do not swallow the next statement
         j = 0
         while j < len(line):
@@ -114,7 +115,12 @@ def _scan(lines: list[str]) -> tuple[list[_Stmt], list[DbcSkip]]:
         line = lines[i]
         stripped = line.strip()
         m = _KEYWORD.match(stripped)
-        if not stripped or m is None:
+        if not stripped or stripped.startswith("//"):
+            i += 1
+            continue
+        if m is None:  # outside every statement: a stray line (an open quote would swallow on)
+            stmts.append(_Stmt("?", i, i))
+            skips.append(DbcSkip(i + 1, "not a DBC statement", _one_line(line)))
             i += 1
             continue
         kw = m.group(1)
@@ -370,4 +376,9 @@ def load_dbc(
             _blank(lines, first, last)
             continue
         skips.sort(key=lambda s: s.line)
+        if not db.messages and any(st.kind == "BO_" for st in stmts):
+            raise DbcError(
+                f"{p}: no message left after {len(skips)} skips (first: line "
+                f"{skips[0].line}: {skips[0].reason})"
+            )
         return db, skips

@@ -220,17 +220,32 @@ class FrameDecoder:
     def mapped_ids(self) -> set[int]:
         return set(self.specs)
 
-    def feed(self, t: float, frame_id: int, data: bytes, is_error: bool = False) -> bool:
+    @property
+    def command_ids(self) -> dict[int, str]:
+        """The command frames' ids (in the map, not decoded): id -> controller."""
+        return self._commands
+
+    def feed(
+        self,
+        t: float,
+        frame_id: int,
+        data: bytes,
+        is_error: bool = False,
+        is_remote: bool = False,
+    ) -> bool:
         """Decode one frame. Returns True when it updated a mapped value."""
         st = self.stats
         st.frames += 1
-        if is_error:
-            st.rejected["error-frame"] += 1
-            return False
         spec = self.specs.get(frame_id)
-        if spec is None:
-            if frame_id not in self._commands:
+        if spec is None or is_error:  # the common case of a busy bus: a frame not mapped
+            if is_error:
+                st.rejected["error-frame"] += 1
+            elif frame_id not in self._commands:
                 st.not_in_map[frame_id] += 1
+            return False
+        if is_remote:  # a request for the frame, not the frame
+            st.rejected["remote-frame"] += 1
+            spec.rejected["remote-frame"] += 1
             return False
         spec.frames += 1
         if spec.frames == 1:
@@ -345,8 +360,8 @@ class ObservationBuilder:
                     new[n] = v[0]
                     last_fed[n] = v[1]
             kf.update(t, new)
-            self.verdict = kf.verdict(t)
             self.sources = kf.source_assessments(t)
+            self.verdict = kf.verdict(t, self.sources)
             monitors[SPEED_MONITOR] = self.verdict
             for n, a in self.sources.items():
                 monitors[self._monitor_names[n]] = a

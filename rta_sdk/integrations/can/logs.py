@@ -139,17 +139,13 @@ class LogFile:
         return open(self.path, encoding="utf-8", errors="replace")
 
     def frames(self) -> Iterator[Frame]:
+        """The frames, once (one generator level: this is the replay's inner loop)."""
         fmt = self.format
         if fmt == "candump":
-            gen = self._candump()
-        elif fmt == "csv":
-            gen = self._csv()
-        else:
-            gen = self._python_can()
-        for f in gen:
-            self.frames_read += 1
-            yield f
-        self._check_truncation()
+            return self._candump()
+        if fmt == "csv":
+            return self._csv()
+        return self._python_can()
 
     # -- text formats read here ------------------------------------------------------------
     def _candump(self) -> Iterator[Frame]:
@@ -184,6 +180,7 @@ class LogFile:
                 except (ValueError, IndexError):
                     self._skip(lineno, line)
                     continue
+                self.frames_read += 1
                 if cid & _CAN_ERR_FLAG and cid & _CAN_ERR_BUSERROR:
                     yield ts, 0, b"", True, False
                 else:
@@ -208,6 +205,7 @@ class LogFile:
                 except (ValueError, TypeError):
                     self._skip(lineno, line)
                     continue
+                self.frames_read += 1
                 yield ts, cid, data, error.strip() == "1", remote.strip() == "1"
 
     # -- python-can's readers --------------------------------------------------------------
@@ -232,15 +230,21 @@ class LogFile:
                 reader = cls(gzip.open(self.path, mode))
             else:
                 reader = can.LogReader(str(self.path))
-            with reader:
-                for m in reader:
-                    yield (
-                        m.timestamp,
-                        m.arbitration_id,
-                        m.data,
-                        m.is_error_frame,
-                        m.is_remote_frame,
-                    )
+            n = 0
+            try:
+                with reader:
+                    for m in reader:
+                        n += 1
+                        yield (
+                            m.timestamp,
+                            m.arbitration_id,
+                            m.data,
+                            m.is_error_frame,
+                            m.is_remote_frame,
+                        )
+            finally:
+                self.frames_read = n
+                self._check_truncation()
         finally:
             logger.removeHandler(cap)
             logger.setLevel(level)

@@ -241,6 +241,11 @@ def replay(
     n = 0
     wall0 = time.perf_counter()
     feed = dec.feed
+    specs_get = dec.specs.get
+    commands = dec.command_ids
+    not_in_map = dec.stats.not_in_map
+    unmapped = 0
+    paced = bool(pace) or progress is not None
     try:
         for ts, fid, data, is_err, is_remote in lf.frames():
             n += 1
@@ -257,17 +262,21 @@ def replay(
                 step(k_next)
                 k_next += 1
                 next_t = k_next * period_ns / _NS
-            if is_remote:
-                dec.stats.frames += 1
-                dec.stats.rejected["remote-frame"] += 1 if fid in dec.specs else 0
+            if not is_err and specs_get(fid) is None:
+                # a busy bus's common case, counted here as FrameDecoder.feed would count it
+                # (a function call per frame is a tenth of the replay's time)
+                unmapped += 1
+                if fid not in commands:
+                    not_in_map[fid] += 1
             else:
-                feed(t, fid, data, is_err)
-            if pace:
-                lag = t / pace - (time.perf_counter() - wall0)
-                if lag > 0:
-                    time.sleep(lag)
-            if progress is not None and n % 5000 == 0:
-                progress(n)
+                feed(t, fid, data, is_err, is_remote)
+            if paced:
+                if pace:
+                    lag = t / pace - (time.perf_counter() - wall0)
+                    if lag > 0:
+                        time.sleep(lag)
+                if progress is not None and n % 5000 == 0:
+                    progress(n)
         if t0 is not None:
             step(k_next)
     except Exception as exc:  # corrupt or truncated file: keep what was processed
@@ -276,6 +285,7 @@ def replay(
         )
         rep.partial = True
     finally:
+        dec.stats.frames += unmapped
         arb.close()
         if fh is not None:
             fh.close()
