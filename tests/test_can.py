@@ -398,3 +398,74 @@ def test_shipped_maps_load_through_importlib_resources() -> None:
         db, skips = load_dbc(dbc)
         assert db.messages and skips == []
         assert shipped_map(name).read_text("utf-8").startswith("#")
+
+
+def test_shipped_map_works_from_a_zip_install(tmp_path) -> None:
+    """The package imported from a zip file (no file system paths inside it): the default
+    map and its DBC still load, and a replay runs."""
+    import subprocess
+    import sys
+    import zipfile
+
+    pkg = Path(__file__).resolve().parents[1] / "rta_sdk"
+    zpath = tmp_path / "rta.zip"
+    with zipfile.ZipFile(zpath, "w") as z:
+        for f in pkg.rglob("*"):
+            if f.is_file() and "__pycache__" not in f.parts:
+                z.write(f, Path("rta_sdk") / f.relative_to(pkg))
+    log = write_log(tmp_path / "d.log", drive(n=100))
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import rta_sdk; "
+        "assert rta_sdk.__file__.startswith(sys.argv[1]), rta_sdk.__file__; "
+        "from rta_sdk.cli import main; sys.exit(main(['replay', sys.argv[2]]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(zpath), str(log)], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert "decoded 300" in out.stdout
+
+
+SKIP_FIELDS = ("latency_us", "step")
+
+
+def _same_replays(log, smap, db, tmp_path, config=None) -> int:
+    """Replay with and without skipping idle steps: identical decisions, records, counts."""
+    runs = []
+    for skip in (False, True):
+        rec = tmp_path / f"r{skip}.jsonl"
+        rep = replay(log, smap, db, records=rec, skip_idle_steps=skip, config=config)
+        # "step" counts the arbiter's own evaluations, which skipping makes fewer
+        recs = [{k: v for k, v in r.items() if k not in SKIP_FIELDS} for r in read_records(rec)]
+        runs.append((rep, recs))
+    (a, ra), (b, rb) = runs
+    assert ra == rb and ra
+    assert a.timeline == b.timeline
+    for key in ("steps", "time_under_s", "reasons", "faults", "sources", "frames", "problems"):
+        assert getattr(a, key) == getattr(b, key), key
+    assert a.forward_switches == b.forward_switches
+    assert a.reverse_switches == b.reverse_switches
+    return b.idle_steps_skipped
+
+
+@pytest.mark.parametrize("strategy", ["dynamic-simplex", "d-myopic", "simplex"])
+def test_skipping_idle_steps_changes_no_decision(tmp_path, hmap, hdb, smap, db, strategy) -> None:
+    from rta_sdk.config import config_from_mapping
+
+    cfg = config_from_mapping({"strategy": strategy})
+    msgs = honda_drive(
+        hdb,
+        30.0,
+        kmh=lambda t: 20.0 + 10.0 * math.sin(t / 3),
+        wheel_rl=lambda t, v: v + (4.0 if 12 < t < 16 else 0.0),
+        background=3,
+    )
+    msgs = [
+        m for m in msgs if not (m.arbitration_id == 0x158 and 20.0 < m.timestamp - 1.6e9 < 21.0)
+    ]
+    skipped = _same_replays(write_log(tmp_path / "h.log", msgs), hmap, hdb, tmp_path, cfg)
+    assert skipped > 100  # the design is exercised, not only allowed
+    skipped = _same_replays(
+        write_log(tmp_path / "t.log", drive(n=1500, stop_speed_at=8.0)), smap, db, tmp_path, cfg
+    )
+    assert skipped > 50

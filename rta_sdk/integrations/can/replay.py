@@ -30,10 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from rta_sdk import Arbiter, MissingExtraError, RtaConfig
+from rta_sdk import Arbiter, Decision, MissingExtraError, Observation, Reason, RtaConfig
 from rta_sdk.clock import ManualClock
+from rta_sdk.monitors.freshness import FreshnessMonitor
 from rta_sdk.records import RecordWriter
-from rta_sdk.types import Verdict
+from rta_sdk.types import Assessment, Verdict
 
 from .decode import FrameDecoder, ObservationBuilder
 from .logs import SUPPORTED, LogError, LogFile
@@ -73,6 +74,7 @@ class ReplayReport:
     wall_s: float = 0.0
     pace: str = "fast"
     records: str | None = None
+    idle_steps_skipped: int = 0
     timeline: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -118,6 +120,47 @@ class _Timeline:
         }
 
 
+class _IdleSteps:
+    """Which steps the arbiter need not take: those whose answer is already known.
+
+    After a step that answered ``no-event`` (no event, no switch, no fault, no handover under
+    way, not planning), the arbiter answers ``no-event`` again with the same controller, and
+    writes no record, as long as what it decides on is unchanged: the features, every
+    monitor's verdict level (the monitor state Psi, from which events come) and the input
+    freshness verdict (computed here by the arbiter's own :class:`FreshnessMonitor`). Speed
+    and margins do not enter an idle decision. So the step is skipped and counted instead;
+    an arbiter with per-step records (``records.every_step``) is always stepped.
+    """
+
+    def __init__(self, arb: Arbiter, cfg: RtaConfig) -> None:
+        self._arb = arb
+        self._on = not cfg.records.every_step
+        self._fresh = FreshnessMonitor(cfg.monitors.inputs)
+        self._ref: tuple[Any, ...] | None = None
+        self.skipped = 0
+
+    def _key(self, obs: Observation, t: float) -> tuple[Any, ...]:
+        levels = tuple(
+            (k, v.verdict if isinstance(v, Assessment) else v) for k, v in obs.monitors.items()
+        )
+        return obs.features, levels, self._fresh.assess(obs.input_ages_ms, t).verdict
+
+    def stepped(self, d: Decision, obs: Observation, t: float) -> None:
+        idle = (
+            self._on
+            and d.reason is Reason.NO_EVENT
+            and not (d.fault or d.switched or d.events or d.shadow)
+            and not self._arb.planning
+        )
+        self._ref = self._key(obs, t) if idle else None
+
+    def same(self, last: Decision, obs: Observation, t: float) -> bool:
+        if self._ref is None or self._key(obs, t) != self._ref:
+            return False
+        self.skipped += 1
+        return True
+
+
 @dataclass(slots=True)
 class _SourceStats:
     """One speed source over the replay: steps by verdict, faults by kind, the first fault,
@@ -160,12 +203,14 @@ def replay(
     append_records: bool = False,
     progress: Callable[[int], None] | None = None,
     use_kalman: bool = True,
+    skip_idle_steps: bool = True,
 ) -> ReplayReport:
     """Replay ``log`` through an arbiter built from ``config`` and the map.
 
     ``pace``: 0 as fast as possible (the default), 1 at the log's speed (``realtime=True``),
     2 twice as fast, ... ``records``: decision records written to this file, which is
-    truncated first unless ``append_records``.
+    truncated first unless ``append_records``. ``skip_idle_steps``: see :class:`_IdleSteps`
+    (the decisions, records and counts are the same either way; a test checks that).
     """
     path = Path(log)
     rep = ReplayReport(log=str(path))
@@ -198,10 +243,20 @@ def replay(
     period_ns = round(_NS / smap.step.rate_hz)
     kf = builder.kalman
 
+    idle = _IdleSteps(arb, cfg) if skip_idle_steps else None
+    last: list[Decision] = []
+
     def step(k: int) -> None:
         t = k * period_ns / _NS
         clock.set_ns(k * period_ns)
-        d = arb.step(builder.observation(t))
+        obs = builder.observation(t)
+        if idle is not None and last and idle.same(last[0], obs, t):
+            d = last[0]  # the arbiter would answer no-event again, with the same controller
+        else:
+            d = arb.step(obs)
+            if idle is not None:
+                idle.stepped(d, obs, t)
+            last[:] = [d]
         under[d.controller] += 1
         tl.t.append(t)
         v = builder.verdict
@@ -291,7 +346,9 @@ def replay(
             fh.close()
     rep.wall_s = time.perf_counter() - wall0
     rep.log_span_s = _r6(max(last_t, 0.0))
-    rep.steps = arb.steps
+    skipped = idle.skipped if idle is not None else 0
+    rep.steps = arb.steps + skipped
+    rep.idle_steps_skipped = skipped
     rep.time_under_s = {c: under[c] * period_ns / _NS for c in controllers if under[c]}
     rep.frames = dec.stats.to_dict()
     rep.frames["read"] = n
@@ -301,6 +358,8 @@ def replay(
     rep.reverse_switches = arb.reverse_switches
     rep.faults = dict(arb.fault_counts)
     rep.reasons = dict(arb.reason_counts)
+    if skipped:
+        rep.reasons[Reason.NO_EVENT.value] = rep.reasons.get(Reason.NO_EVENT.value, 0) + skipped
     rep.timeline = tl.to_dict()
     rep.sources = {s: ss.to_dict() for s, ss in src_stats.items()}
     if kf is not None:
