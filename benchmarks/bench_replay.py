@@ -3,20 +3,22 @@ checks, the Kalman speed check on every source, the arbiter at 20 Hz of log time
 bare python-can LogReader iterating over the same file, in the same run; and the start-up
 time of the `rta replay` command.
 
-    python benchmarks/bench_replay.py [--repeat 3] [--seconds 60]
+    python benchmarks/bench_replay.py [--repeat 3] [--seconds 60] [--figure PNG]
 
 Arbiters: the default dynamic-simplex config (ONNX surrogate, MCTS planner: "planner on")
 and d-myopic (the same with myopic reverse decisions: "planner off"). Every figure is the
 median of ``--repeat`` runs; a replay's time includes building the arbiter (loading its
 ONNX models). Logs: synthetic Honda drives written with python-can's writers (an eventful
 one: a 1 s silence of every speed frame each 15 s and a wheel offset for 10 s, so that the
-arbiter switches and the planner plans; a steady one), the worst case (every frame mapped),
-and the real Scion xB candump from ../shared when present.
+arbiter switches and the planner plans; a steady one), a sparse bus where every frame is
+mapped (three ids at 100 Hz: the most decoding and the most steps per frame), and the real
+Scion xB candump from ../shared when present.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import subprocess
@@ -48,10 +50,12 @@ def bare(path: Path) -> int:
 
 
 def eventful(db, seconds: float) -> list[can.Message]:
+    """5-55 km/h in 20 s waves, the rear-left wheel 3 km/h high for 10 s, and every speed
+    frame silent for 1 s in each 15 s (stale: forward switch; back: reverse decisions)."""
     msgs = honda_drive(
         db,
         seconds,
-        kmh=lambda t: 40.0 + 20.0 * ((t % 20) > 10),
+        kmh=lambda t: 30.0 - 25.0 * math.cos(2 * math.pi * t / 20),
         wheel_rl=lambda t, v: v + (3.0 if 25 < t < 35 else 0.0),
         background=40,
     )
@@ -85,6 +89,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--figure", default=None, help="write the eventful replay's timeline here")
     args = ap.parse_args()
     print(f"load average at start: {os.getloadavg()}")
     hdb = honda_db()
@@ -132,6 +137,12 @@ def main() -> None:
                 f"{rep.forward_switches}/{rep.reverse_switches} | {rev} |",
                 flush=True,
             )
+    if args.figure:
+        from rta_sdk.integrations.can.report import plot_timeline
+
+        rep = replay(tmp / "ev.log", hmap, hdb)
+        plot_timeline(rep, args.figure)
+        print(f"\nwrote {args.figure}: {rep.sources['wheel_rl']}")
     small = write_log(tmp / "small.log", drive(n=200))
     help_s, small_s = startup(args.repeat, small)
     print(

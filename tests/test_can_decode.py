@@ -194,3 +194,17 @@ def test_map_checks_are_per_frame_and_validated(tmp_path) -> None:
     )
     with pytest.raises(ConfigError, match="counter 'COUNTER' is not a signal of 'WHEEL_SPEEDS'"):
         FrameDecoder(load_map(p), HONDA_DB)
+
+
+def test_short_and_non_finite_frames_are_rejected(tmp_path) -> None:
+    p = tmp_path / "m.toml"
+    p.write_text(
+        '[[signals]]\nname = "a"\nid = 0x10\nlength = 2\nfactor = 1e308\n'
+        '[[signals]]\nname = "b"\nid = 0x11\nstart_byte = 2\nlength = 2\n'
+    )
+    dec = FrameDecoder(load_map(p), None)
+    assert not dec.feed(0.0, 0x10, bytes([0xFF, 0xFF]))  # 65535e308 is not finite
+    assert dec.feed(0.0, 0x10, bytes([0, 0])) and dec.values["a"] == (0.0, 0.0)
+    assert not dec.feed(0.0, 0x11, bytes([1, 2, 3]))  # needs 4 bytes
+    assert dec.feed(0.1, 0x11, bytes([1, 2, 0, 7])) and dec.values["b"] == (7.0, 0.1)
+    assert dec.stats.rejected == {"non-finite": 1, "short-frame": 1}

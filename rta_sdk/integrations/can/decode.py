@@ -121,6 +121,11 @@ def _raw_extractor(c: SignalConfig) -> tuple[Extractor, int]:
     return extract, end
 
 
+def _bounded(scale: float, offset: float, bits: int) -> bool:
+    """Whether every raw value of ``bits`` bits scales to a finite number."""
+    return math.isfinite(offset) and math.isfinite(abs(scale) * 2.0**bits + abs(offset))
+
+
 @dataclass(slots=True)
 class _FrameSpec:
     frame_id: int
@@ -128,6 +133,8 @@ class _FrameSpec:
     checksum: ChecksumFn | None
     counter: tuple[Extractor, CounterCheck] | None
     signals: list[tuple[str, Extractor, float]]  # name, extractor, unit factor
+    need: int = 0  # bytes every signal (and the counter) needs
+    exact: bool = True  # only integer fields with finite scaling: nothing can fail but length
     frames: int = 0
     decoded: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
@@ -191,7 +198,11 @@ class FrameDecoder:
                     f"signal {s.name!r}: {s.message!r} has no signal {s.signal!r}; "
                     f"allowed: {sorted(sigs)}"
                 )
-            ext, _ = dbc_extractor(sigs[s.signal], msg)
+            sig = sigs[s.signal]
+            ext, need = dbc_extractor(sig, msg)
+            exact = not (sig.is_float or msg.is_multiplexed()) and _bounded(
+                float(sig.scale) * s.unit_factor, float(sig.offset) * s.unit_factor, sig.length
+            )
             if s.counter:
                 if s.counter not in sigs:
                     raise ConfigError(
@@ -199,13 +210,15 @@ class FrameDecoder:
                         f"{s.message!r}; allowed: {sorted(sigs)}"
                     )
                 cs = sigs[s.counter]
-                cext, _ = _bit_extractor(
+                cext, cneed = _bit_extractor(
                     cs.start, cs.length, cs.byte_order == "big_endian", False, 1.0, 0.0
                 )
                 counter = (cext, CounterCheck(1 << cs.length))
+                need = max(need, cneed)
             fid, label = msg.frame_id, f"{msg.name} (0x{msg.frame_id:X})"
         else:
-            ext, _ = _raw_extractor(s)
+            ext, need = _raw_extractor(s)
+            exact = _bounded(s.factor * s.unit_factor, s.offset * s.unit_factor, 8 * s.length)
             fid, label = s.id, f"0x{s.id:X}"
         chk = checksum(s.checksum)
         spec = self.specs.get(fid)
@@ -214,6 +227,8 @@ class FrameDecoder:
         else:  # one frame, one set of checks (the map's loader refused conflicting ones)
             spec.checksum = spec.checksum or chk
             spec.counter = spec.counter or counter
+        spec.need = max(spec.need, need)
+        spec.exact = spec.exact and exact
         spec.signals.append((s.name, ext, s.unit_factor))
 
     @property
@@ -253,6 +268,17 @@ class FrameDecoder:
         spec.last_t = t
         if spec.checksum is not None and not spec.checksum(frame_id, data):
             return self._reject(spec, "checksum")
+        if spec.exact:  # integer fields: they cannot fail once the length is there
+            if len(data) < spec.need:
+                return self._reject(spec, "short-frame")
+            if spec.counter is not None and not spec.counter[1].accept(int(spec.counter[0](data))):
+                return self._reject(spec, "counter")
+            vals = self.values
+            for name, ext, uf in spec.signals:
+                vals[name] = (ext(data) * uf, t)
+            spec.decoded += 1
+            st.decoded += 1
+            return True
         try:
             if spec.counter is not None and not spec.counter[1].accept(int(spec.counter[0](data))):
                 return self._reject(spec, "counter")

@@ -207,6 +207,9 @@ def load_map(path: str | Path | Traversable) -> SignalMap:
             )
         if s.counter and not s.message:
             problems.append(f"signals[{i}].counter: needs a DBC message (message + signal)")
+        for key in ("factor", "offset", "unit_factor"):
+            if not math.isfinite(getattr(s, key)):
+                problems.append(f"signals[{i}].{key}: must be finite")
         if not (s.noise_mps > 0 and math.isfinite(s.noise_mps)):
             problems.append(f"signals[{i}].noise_mps: must be > 0")
     problems += _same_frame_checks(m)
