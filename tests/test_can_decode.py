@@ -208,3 +208,12 @@ def test_short_and_non_finite_frames_are_rejected(tmp_path) -> None:
     assert not dec.feed(0.0, 0x11, bytes([1, 2, 3]))  # needs 4 bytes
     assert dec.feed(0.1, 0x11, bytes([1, 2, 0, 7])) and dec.values["b"] == (7.0, 0.1)
     assert dec.stats.rejected == {"non-finite": 1, "short-frame": 1}
+
+
+def test_counter_starts_afresh_after_a_silence() -> None:
+    c = CounterCheck(4, reset_after_s=0.05)
+    assert c.accept(1, 0.00) and c.accept(2, 0.01)
+    assert not c.accept(2, 0.02)  # a repeat while the sender is alive
+    assert not c.accept(2, 0.06) and not c.accept(2, 0.10)  # frozen: stays rejected
+    assert c.accept(2, 0.50)  # after 0.4 s without any frame, any value starts afresh
+    assert c.jumps == 0

@@ -76,7 +76,7 @@ def test_a_drifting_wheel_is_named_in_records_report_and_output(tmp_path, capfd)
     out, _ = capfd.readouterr()
     assert rc == 0
     line = next(x for x in out.splitlines() if x.startswith("speed source wheel_rl:"))
-    assert "WARNING" in line and "first fault at" in line and "m/s" in line
+    assert "faulty" in line and "drift" in line and "first fault at" in line and "m/s" in line
     assert not any(x.startswith("speed source wheel_fl") for x in out.splitlines())
     recs = list(read_records(rec))
     onset = next(

@@ -94,17 +94,21 @@ class CounterCheck:
 
     A counter equal to the previous frame's means a sender that repeats a frame (frozen,
     or a replay attack): the frame is rejected. A counter that skips values means lost
-    frames: the frame is accepted (its data are valid) and the jump is counted.
+    frames: the frame is accepted (its data are valid) and the jump is counted. After a
+    silence of more than ``reset_after_s`` (no frame at all: the message's signals went
+    stale) the counter starts afresh: any value is accepted.
     """
 
     modulus: int
+    reset_after_s: float = float("inf")
     last: int | None = None
+    last_t: float = float("-inf")
     jumps: int = 0
 
-    def accept(self, value: int) -> bool:
-        last = self.last
-        self.last = value
-        if last is None:
+    def accept(self, value: int, t: float = 0.0) -> bool:
+        last, last_t = self.last, self.last_t
+        self.last, self.last_t = value, t
+        if last is None or t - last_t > self.reset_after_s:
             return True
         if value == last:
             return False

@@ -147,7 +147,9 @@ def _print_summary(rep: Any) -> None:
     rejected = f.get("rejected", {})
     print(
         f"{rep.log}: {f.get('read', 0)} frames over {rep.log_span_s:g} s ({rep.format}), "
-        f"decoded {f.get('decoded', 0)}, rejected {sum(rejected.values())} {rejected or ''}, "
+        f"decoded {f.get('decoded', 0)}, rejected {sum(rejected.values())}"
+        + (f" {rejected}" if rejected else "")
+        + ", "
         f"not in the map: {len(f.get('not_in_map_ids', {}))} ids "
         f"({f.get('not_in_map_frames', 0)} frames)"
         + (f", skipped lines {f['skipped_lines']}" if f.get("skipped_lines") else "")
@@ -158,15 +160,14 @@ def _print_summary(rep: Any) -> None:
         f"{rep.forward_switches}, reverse {rep.reverse_switches}; faults {rep.faults or '{}'}"
     )
     for name, s in rep.sources.items():
-        bad = {k: v for k, v in s["verdicts"].items() if k != "OK"}
-        if not bad:
-            continue
-        faults = ", ".join(f"{k} {v}" for k, v in s["faults"].items())
-        first = s["first_fault_t_s"]
-        print(
-            f"speed source {name}: "
-            + ", ".join(f"{k} {v} steps" for k, v in bad.items())
-            + (f" ({faults})" if faults else "")
-            + (f", first fault at {first:g} s" if first is not None else "")
-            + f", max |off the fused| {s['max_abs_residual_mps']:g} m/s"
-        )
+        parts = []
+        if s["faulty_steps"]:
+            faults = ", ".join(f"{k} {v}" for k, v in s["faults"].items())
+            parts.append(
+                f"faulty {s['faulty_steps']} steps ({faults}), first fault at "
+                f"{s['first_fault_t_s']:g} s, max |off the fused| {s['max_abs_residual_mps']:g} m/s"
+            )
+        if s["silent_steps"]:
+            parts.append(f"silent {s['silent_steps']} steps (no sample for max_gap_s)")
+        if parts:
+            print(f"speed source {name}: " + "; ".join(parts))

@@ -134,6 +134,7 @@ class _FrameSpec:
     counter: tuple[Extractor, CounterCheck] | None
     signals: list[tuple[str, Extractor, float]]  # name, extractor, unit factor
     need: int = 0  # bytes every signal (and the counter) needs
+    max_age_s: float = 0.0  # the longest max_age of its signals
     exact: bool = True  # only integer fields with finite scaling: nothing can fail but length
     frames: int = 0
     decoded: int = 0
@@ -178,7 +179,9 @@ class FrameDecoder:
                 problems += exc.problems
         if problems:
             raise ConfigError(problems)
-        self._by_id = self.specs
+        for spec in self.specs.values():
+            if spec.counter is not None:  # silent until every signal is stale: start afresh
+                spec.counter[1].reset_after_s = spec.max_age_s
         self.values: dict[str, tuple[float, float]] = {}  # name -> (value in SI, t [s])
 
     def _add(self, s: SignalConfig, db: Any | None) -> None:
@@ -227,7 +230,9 @@ class FrameDecoder:
         else:  # one frame, one set of checks (the map's loader refused conflicting ones)
             spec.checksum = spec.checksum or chk
             spec.counter = spec.counter or counter
+
         spec.need = max(spec.need, need)
+        spec.max_age_s = max(spec.max_age_s, s.max_age_ms / 1e3)
         spec.exact = spec.exact and exact
         spec.signals.append((s.name, ext, s.unit_factor))
 
@@ -271,7 +276,9 @@ class FrameDecoder:
         if spec.exact:  # integer fields: they cannot fail once the length is there
             if len(data) < spec.need:
                 return self._reject(spec, "short-frame")
-            if spec.counter is not None and not spec.counter[1].accept(int(spec.counter[0](data))):
+            if spec.counter is not None and not spec.counter[1].accept(
+                int(spec.counter[0](data)), t
+            ):
                 return self._reject(spec, "counter")
             vals = self.values
             for name, ext, uf in spec.signals:
@@ -280,7 +287,9 @@ class FrameDecoder:
             st.decoded += 1
             return True
         try:
-            if spec.counter is not None and not spec.counter[1].accept(int(spec.counter[0](data))):
+            if spec.counter is not None and not spec.counter[1].accept(
+                int(spec.counter[0](data)), t
+            ):
                 return self._reject(spec, "counter")
             new = [(name, ext(data) * uf) for name, ext, uf in spec.signals]
         except _ShortFrameError:

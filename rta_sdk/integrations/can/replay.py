@@ -163,18 +163,22 @@ class _IdleSteps:
 
 @dataclass(slots=True)
 class _SourceStats:
-    """One speed source over the replay: steps by verdict, faults by kind, the first fault,
-    the largest distance from the fused speed while it was judged [m/s]."""
+    """One speed source over the replay: steps by verdict, faults by kind (steps judged
+    faulty), steps without a sample for ``max_gap_s`` (silent), the first fault, the largest
+    distance from the fused speed while it was judged [m/s]."""
 
     verdicts: Counter[str] = field(default_factory=Counter)
     faults: Counter[str] = field(default_factory=Counter)
     first_fault_t_s: float | None = None
     max_abs_residual_mps: float = 0.0
+    silent_steps: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "verdicts": dict(self.verdicts),
             "faults": dict(self.faults),
+            "faulty_steps": sum(self.faults.values()),
+            "silent_steps": self.silent_steps,
             "first_fault_t_s": self.first_fault_t_s,
             "max_abs_residual_mps": round(self.max_abs_residual_mps, 3),
         }
@@ -284,6 +288,8 @@ def replay(
                 ss.faults[state.fault] += 1
                 if ss.first_fault_t_s is None:
                     ss.first_fault_t_s = t
+            elif a.verdict is Verdict.WARNING:
+                ss.silent_steps += 1  # no sample for max_gap_s: not judged, not faulty
             if math.isfinite(state.residual_mps) and (
                 a.verdict is not Verdict.WARNING or state.fault
             ):
