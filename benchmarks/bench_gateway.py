@@ -1,19 +1,21 @@
 """Live CAN gateway: command frame in -> forwarded frame out, on python-can's virtual bus,
-against a bare relay (a thread that receives and re-sends, nothing else) in the same run.
+against a bare relay in the same run, on the same frames.
 
     python benchmarks/bench_gateway.py [--seconds 10] [--repeat 3]
 
 A sender thread plays the vehicle: every 10 ms the Toyota map's three speed frames and both
-controllers' command frames (a sequence number in the payload). The main thread receives on
-the actuator bus and takes each forwarded frame's latency from its send time. Cases:
+controllers' command frames (a sequence number in the payload). A bare relay (a thread that
+receives and re-sends, nothing else) and the gateway receive the same frames side by side;
+a receiver thread on each output takes each forwarded frame's arrival time. The added
+latency is paired, frame by frame: gateway minus relay for the same command frame, so the
+machine's hiccups that hit both cancel. Gateway arbiters:
 
-- bare relay: forwards the controller-in-charge's id, no decoding, no arbiter;
-- gateway, simplex (table surrogate: no ONNX, no planner);
-- gateway, dynamic-simplex (ONNX surrogate, planner), with the speed frames silent for
-  0.3 s every 3 s, so that the arbiter switches to the safety controller and plans its
-  reverse switch while command frames keep coming (the planner slice runs inside steps).
+- simplex (table surrogate: no ONNX, no planner);
+- dynamic-simplex (ONNX surrogate, planner), with the speed frames silent for 0.3 s every
+  3 s, so that the arbiter switches to the safety controller and plans its reverse switch
+  while command frames keep coming (the planner slice runs inside steps).
 
-Medians over ``--repeat`` runs of each case's p50 / p99 / max.
+Medians over ``--repeat`` runs of each run's percentiles.
 """
 
 from __future__ import annotations
@@ -61,12 +63,18 @@ class Relay:
         self.thread.join()
 
 
-def one_run(case: str, seconds: float, smap, db) -> tuple[np.ndarray, dict[str, int]]:
+def one_run(case: str, seconds: float, smap, db) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """The bare relay and the gateway side by side on the same input frames (each on its own
+    bus handle of the input channel, forwarding to its own output channel): each command
+    frame's latency through either, paired by its sequence number."""
     chan = f"bench-gw-{time.monotonic_ns()}"
     veh = can.Bus(interface="virtual", channel=chan + "i")
+    rin = can.Bus(interface="virtual", channel=chan + "i")
     gin = can.Bus(interface="virtual", channel=chan + "i")
-    gout = can.Bus(interface="virtual", channel=chan + "o")
-    act = can.Bus(interface="virtual", channel=chan + "o")
+    rout = can.Bus(interface="virtual", channel=chan + "r")
+    gout = can.Bus(interface="virtual", channel=chan + "g")
+    ract = can.Bus(interface="virtual", channel=chan + "r")
+    gact = can.Bus(interface="virtual", channel=chan + "g")
     sent: dict[int, float] = {}
     stop = threading.Event()
     silent_every = 3.0 if case == "dynamic-simplex" else None
@@ -93,40 +101,48 @@ def one_run(case: str, seconds: float, smap, db) -> tuple[np.ndarray, dict[str, 
             nxt += 0.01
             time.sleep(max(0.0, nxt - time.perf_counter()))
 
-    if case == "bare relay":
-        gw: CanGateway | Relay = Relay(gin, gout, {0x2E4})
-        counts: dict[str, int] = {}
-    else:
-        cfg = (
-            config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
-            if case == "simplex"
-            else config_from_mapping({"strategy": "dynamic-simplex"})
-        )
-        gw = CanGateway(smap, db, Arbiter(arbiter_config(smap, cfg)), gin, gout)
-    lat = []
-    th = threading.Thread(target=vehicle, daemon=True)
+    cfg = (
+        config_from_mapping({"strategy": "simplex", "surrogate": {"kind": "table"}})
+        if case == "simplex"
+        else config_from_mapping({"strategy": "dynamic-simplex"})
+    )
+    gw = CanGateway(smap, db, Arbiter(arbiter_config(smap, cfg)), gin, gout)
+    relay = Relay(rin, rout, {0x2E4, 0x2E5})
+    got: dict[str, dict[int, float]] = {"relay": {}, "gateway": {}}
+
+    def receive(bus: can.BusABC, into: dict[int, float]) -> None:
+        while not stop.is_set():
+            m = bus.recv(timeout=0.05)
+            if m is not None:
+                into[int.from_bytes(m.data[:4], "big")] = time.perf_counter()
+
+    rx = [
+        threading.Thread(target=receive, args=(ract, got["relay"]), daemon=True),
+        threading.Thread(target=receive, args=(gact, got["gateway"]), daemon=True),
+    ]
+    for t in rx:
+        t.start()
     gw.run()
+    relay.run()
+    th = threading.Thread(target=vehicle, daemon=True)
     th.start()
-    end = time.perf_counter() + seconds
-    warm = time.perf_counter() + 1.0  # the first second: start-up, first decisions
-    while time.perf_counter() < end:
-        m = act.recv(timeout=0.1)
-        if m is None:
-            continue
-        t = time.perf_counter()
-        s = sent.get(int.from_bytes(m.data[:4], "big"))
-        if s is not None and t > warm:
-            lat.append((t - s) * 1e6)
+    time.sleep(seconds)
     stop.set()
     th.join()
+    for t in rx:
+        t.join()
+    relay.close()
     gw.close()
-    if isinstance(gw, CanGateway):
-        counts = dict(gw.counts)
-        counts["steps"] = gw.arbiter.steps
-        counts["forward_switches"] = gw.arbiter.forward_switches
-    for b in (veh, gin, gout, act):
+    counts = dict(gw.counts)
+    counts["steps"] = gw.arbiter.steps
+    counts["forward_switches"] = gw.arbiter.forward_switches
+    for b in (veh, rin, gin, rout, gout, ract, gact):
         b.shutdown()
-    return np.array(lat), counts
+    warm = min(sent) + 100  # skip the first second (start-up, first decisions)
+    seqs = [q for q in got["gateway"] if q > warm and q in got["relay"]]
+    lat_gw = np.array([(got["gateway"][q] - sent[q]) * 1e6 for q in seqs])
+    lat_relay = np.array([(got["relay"][q] - sent[q]) * 1e6 for q in seqs])
+    return lat_relay, lat_gw, counts
 
 
 def main() -> None:
@@ -136,35 +152,35 @@ def main() -> None:
     args = ap.parse_args()
     smap, db = load_map(MAP), load_dbc(DBC)[0]
     print(f"load average at start: {os.getloadavg()}")
-    rows: dict[str, list[tuple[float, float, float, int]]] = {}
+    rows: dict[str, list[tuple[float, ...]]] = {}
     last_counts: dict[str, dict[str, int]] = {}
-    for _ in range(args.repeat):  # interleaved, so that the load hits every case alike
-        for case in ("bare relay", "simplex", "dynamic-simplex"):
-            lat, counts = one_run(case, args.seconds, smap, db)
+    for _ in range(args.repeat):
+        for case in ("simplex", "dynamic-simplex"):
+            relay, gw, counts = one_run(case, args.seconds, smap, db)
+            added = gw - relay
             rows.setdefault(case, []).append(
                 (
-                    float(np.percentile(lat, 50)),
-                    float(np.percentile(lat, 99)),
-                    float(lat.max()),
-                    len(lat),
+                    len(gw),
+                    *(float(np.percentile(relay, q)) for q in (50, 99)),
+                    *(float(np.percentile(gw, q)) for q in (50, 99)),
+                    *(float(np.percentile(added, q)) for q in (50, 99)),
+                    float(added.max()),
                 )
             )
             last_counts[case] = counts
-    print("\n| case | frames | p50 us | p99 us | max us | added p50 us | added p99 us |")
-    print("|---|---|---|---|---|---|---|")
-    base = rows["bare relay"]
-    b50 = statistics.median(r[0] for r in base)
-    b99 = statistics.median(r[1] for r in base)
+    print(
+        "\n| gateway arbiter | frames | bare relay p50 / p99 us | gateway p50 / p99 us | "
+        "added per frame p50 / p99 / max us |\n|---|---|---|---|---|"
+    )
+    med = statistics.median
     for case, rs in rows.items():
-        p50 = statistics.median(r[0] for r in rs)
-        p99 = statistics.median(r[1] for r in rs)
-        mx = statistics.median(r[2] for r in rs)
-        n = int(statistics.median(r[3] for r in rs))
-        add = "" if case == "bare relay" else f"{p50 - b50:,.0f} | {p99 - b99:,.0f}"
-        print(f"| {case} | {n:,} | {p50:,.0f} | {p99:,.0f} | {mx:,.0f} | {add or '- | -'} |")
-    for case, c in last_counts.items():
-        if c:
-            print(f"{case}: {c}")
+        c = [med(r[i] for r in rs) for i in range(8)]
+        print(
+            f"| {case} | {int(c[0]):,} | {c[1]:,.0f} / {c[2]:,.0f} | {c[3]:,.0f} / {c[4]:,.0f} | "
+            f"{c[5]:,.0f} / {c[6]:,.0f} / {c[7]:,.0f} |"
+        )
+    for case, cnt in last_counts.items():
+        print(f"{case}: {cnt}")
     print(f"load average at end: {os.getloadavg()}")
 
 

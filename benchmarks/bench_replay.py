@@ -7,8 +7,9 @@ time of the `rta replay` command.
 
 Arbiters: the default dynamic-simplex config (ONNX surrogate, MCTS planner: "planner on")
 and d-myopic (the same with myopic reverse decisions: "planner off"). Every figure is the
-median of ``--repeat`` runs; a replay's time includes building the arbiter (loading its
-ONNX models). Logs: synthetic Honda drives written with python-can's writers (an eventful
+median of ``--repeat`` runs, bare and replay interleaved, in CPU time of the process (the
+work; wall-clock ratios beside them); a replay's time includes building the arbiter (loading
+its ONNX models). Logs: synthetic Honda drives written with python-can's writers (an eventful
 one: a 1 s silence of every speed frame each 15 s and a wheel offset for 10 s, so that the
 arbiter switches and the planner plans; a steady one), a sparse bus where every frame is
 mapped (three ids at 100 Hz: the most decoding and the most steps per frame), and the real
@@ -64,25 +65,19 @@ def eventful(db, seconds: float) -> list[can.Message]:
     ]
 
 
-def median_time(fn, repeat: int) -> float:
-    ts = []
+def child_times(cmd: list[str], repeat: int) -> tuple[float, float]:
+    """Median wall time and median CPU time (user + system) of running ``cmd``."""
+    import resource
+
+    walls, cpus = [], []
     for _ in range(repeat):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
-
-
-def startup(repeat: int, small_log: Path) -> tuple[float, float]:
-    rta = [sys.executable, "-m", "rta_sdk"]
-    help_s = median_time(
-        lambda: subprocess.run([*rta, "replay", "--help"], capture_output=True, check=True), repeat
-    )
-    small_s = median_time(
-        lambda: subprocess.run([*rta, "replay", str(small_log)], capture_output=True, check=False),
-        repeat,
-    )
-    return help_s, small_s
+        subprocess.run(cmd, capture_output=True, check=False)
+        walls.append(time.perf_counter() - t0)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def main() -> None:
@@ -105,7 +100,7 @@ def main() -> None:
     logs.append(("Honda steady blf", write_log(tmp / "steady.blf", steady), hmap, hdb))
     for fmt in ("log", "blf"):
         logs.append(
-            (f"every frame mapped {fmt}", write_log(tmp / f"worst.{fmt}", worst), tmap, tdb)
+            (f"sparse, every frame mapped {fmt}", write_log(tmp / f"worst.{fmt}", worst), tmap, tdb)
         )
     if SCION.is_file():
         logs.append(("real Scion xB candump (shared)", SCION, tmap, tdb))
@@ -114,27 +109,32 @@ def main() -> None:
         "planner off (d-myopic)": config_from_mapping({"strategy": "d-myopic"}),
     }
     print(
+        "\nCPU time of this process (time.process_time: the work, less exposed to the load "
+        "of a shared machine) and, in brackets, wall time; medians.\n"
         "\n| log | frames | bare LogReader frames/s | arbiter | replay frames/s | ratio | "
-        "switches fwd/rev | reverse decisions |\n|---|---|---|---|---|---|---|---|"
+        "ratio (wall) | switches fwd/rev | reverse decisions |\n|---|---|---|---|---|---|---|---|---|"
     )
     for name, path, smap, db in logs:
         n = bare(path)
         for cname, cfg in configs.items():
-            tb, tr = [], []
+            cb, cr, wb, wr = [], [], [], []
             rep = None
             for _ in range(args.repeat):  # interleaved, so that the load hits both alike
-                t0 = time.perf_counter()
+                c0, w0 = time.process_time(), time.perf_counter()
                 bare(path)
-                tb.append(time.perf_counter() - t0)
-                t0 = time.perf_counter()
+                cb.append(time.process_time() - c0)
+                wb.append(time.perf_counter() - w0)
+                c0, w0 = time.process_time(), time.perf_counter()
                 rep = replay(path, smap, db, config=cfg)
-                tr.append(time.perf_counter() - t0)
-            fb, fr = n / statistics.median(tb), n / statistics.median(tr)
+                cr.append(time.process_time() - c0)
+                wr.append(time.perf_counter() - w0)
+            med = statistics.median
+            fb, fr = n / med(cb), n / med(cr)
             assert rep is not None
             rev = rep.reasons.get("reverse-requested", 0) + rep.reasons.get("planner-keep", 0)
             print(
                 f"| {name} | {n:,} | {fb:,.0f} | {cname} | {fr:,.0f} | {fr / fb:.2f} | "
-                f"{rep.forward_switches}/{rep.reverse_switches} | {rev} |",
+                f"{med(wb) / med(wr):.2f} | {rep.forward_switches}/{rep.reverse_switches} | {rev} |",
                 flush=True,
             )
     if args.figure:
@@ -144,11 +144,13 @@ def main() -> None:
         plot_timeline(rep, args.figure)
         print(f"\nwrote {args.figure}: {rep.sources['wheel_rl']}")
     small = write_log(tmp / "small.log", drive(n=200))
-    help_s, small_s = startup(args.repeat, small)
+    rta = [sys.executable, "-m", "rta_sdk", "replay"]
+    hw, hc = child_times([*rta, "--help"], args.repeat)
+    sw, sc = child_times([*rta, str(small)], args.repeat)
     print(
-        f"\n`rta replay --help`: {help_s:.2f} s; `rta replay` of a 2 s candump log "
-        f"(600 frames, default map and arbiter): {small_s:.2f} s (medians of {args.repeat}, "
-        "whole process)"
+        f"\n`rta replay --help`: {hw:.2f} s wall, {hc:.2f} s CPU; `rta replay` of a 2 s candump "
+        f"log (600 frames, default map and arbiter): {sw:.2f} s wall, {sc:.2f} s CPU "
+        f"(whole process, medians of {args.repeat})"
     )
     print(f"load average at end: {os.getloadavg()}")
 
