@@ -469,3 +469,10 @@ def test_skipping_idle_steps_changes_no_decision(tmp_path, hmap, hdb, smap, db, 
         write_log(tmp_path / "t.log", drive(n=1500, stop_speed_at=8.0)), smap, db, tmp_path, cfg
     )
     assert skipped > 50
+
+
+def test_skipping_idle_steps_on_a_long_steady_drive(tmp_path, smap, db) -> None:
+    """70 s of steady driving: the arbiter is still stepped at least once a second."""
+    log = write_log(tmp_path / "s.log", drive(n=7000, kmh=lambda t: 20.0))
+    skipped = _same_replays(log, smap, db, tmp_path)
+    assert 1300 - 70 - 5 <= skipped < 1400 - 70

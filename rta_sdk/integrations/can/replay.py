@@ -129,14 +129,19 @@ class _IdleSteps:
     monitor's verdict level (the monitor state Psi, from which events come) and the input
     freshness verdict (computed here by the arbiter's own :class:`FreshnessMonitor`). Speed
     and margins do not enter an idle decision. So the step is skipped and counted instead;
-    an arbiter with per-step records (``records.every_step``) is always stepped.
+    an arbiter with per-step records (``records.every_step``) is always stepped, and every
+    arbiter at least once per :attr:`MAX_SKIP_S` of log time (so that no step sees a jump in
+    time that a real one would not).
     """
+
+    MAX_SKIP_S = 1.0  # a real step at least this often: no time jump the arbiter could mind
 
     def __init__(self, arb: Arbiter, cfg: RtaConfig) -> None:
         self._arb = arb
         self._on = not cfg.records.every_step
         self._fresh = FreshnessMonitor(cfg.monitors.inputs)
         self._ref: tuple[Any, ...] | None = None
+        self._ref_t = -math.inf
         self.skipped = 0
 
     def _key(self, obs: Observation, t: float) -> tuple[Any, ...]:
@@ -153,9 +158,12 @@ class _IdleSteps:
             and not self._arb.planning
         )
         self._ref = self._key(obs, t) if idle else None
+        self._ref_t = t
 
     def same(self, last: Decision, obs: Observation, t: float) -> bool:
-        if self._ref is None or self._key(obs, t) != self._ref:
+        if self._ref is None or t - self._ref_t >= self.MAX_SKIP_S:
+            return False
+        if self._key(obs, t) != self._ref:
             return False
         self.skipped += 1
         return True
