@@ -207,6 +207,7 @@ class Arbiter:
         self.steps = 0
         self._start_t: float | None = None
         self._known_monitors: tuple[str, ...] = ()
+        self._known_set: frozenset[str] = frozenset()
         self._planning = False
         self._last_scores: tuple[Scores, ...] = ()
         self._last_advice: PlannerAdvice | None = None
@@ -338,10 +339,7 @@ class Arbiter:
         """Stage 1: one validation for typed observations and mappings, then the time line."""
         try:
             obs = raw.checked() if isinstance(raw, Observation) else Observation.from_mapping(raw)
-            problems = self.schema.problems(obs.features)
-            if problems:
-                raise ObservationError("observation.features: " + "; ".join(problems))
-            feats = {n: float(obs.features[n]) for n in self.schema.names}
+            feats = self.schema.checked(obs.features)
         except ObservationError as exc:
             return self._force(ctx, Reason.INVALID_OBSERVATION, str(exc))
         except Exception as exc:  # a hostile object: a property or __eq__ that raises, ...
@@ -352,7 +350,15 @@ class Arbiter:
             self._planning = False
         if reason is not None:
             return self._force(ctx, reason, detail)
-        ctx.obs = replace(obs, features=feats)
+        ctx.obs = Observation(
+            obs.t_s,
+            obs.speed_mps,
+            feats,
+            obs.monitors,
+            obs.input_ages_ms,
+            obs.segment,
+            obs.segment_remaining_m,
+        )
         if self._start_t is None:
             self._start_t = obs.t_s
         return None
@@ -381,7 +387,9 @@ class Arbiter:
             verdicts[FRESHNESS] = ctx.fresh
         for name in self._expected:
             verdicts.setdefault(name, Assessment(Verdict.UNKNOWN, 0.0, "expected verdict missing"))
-        names = tuple(sorted(set(self._known_monitors) | set(verdicts)))
+        names = self._known_monitors
+        if not self._known_set.issuperset(verdicts):
+            names = tuple(sorted(self._known_set.union(verdicts)))
         if len(names) > self.config.limits.max_monitor_names:
             return self._force(
                 ctx,
@@ -389,7 +397,8 @@ class Arbiter:
                 f"observation.monitors: {len(names)} distinct monitor names, at most "
                 f"{self.config.limits.max_monitor_names} (limits.max_monitor_names)",
             )
-        self._known_monitors = names
+        if names is not self._known_monitors:
+            self._known_monitors, self._known_set = names, frozenset(names)
         for n in names:  # seen before and now missing: no coverage is not coverage
             verdicts.setdefault(n, Assessment(Verdict.UNKNOWN, 0.0, "monitor verdict missing"))
         ctx.verdicts = verdicts
@@ -710,8 +719,9 @@ class Arbiter:
         sch = self.schema
         failures = [int(f[n]) for n in sch.failure]
         bank_components = self._bank.components if self._bank is not None else {}
+        critical = Verdict.CRITICAL
         for name, a in verdicts.items():
-            if a.verdict is not Verdict.CRITICAL:
+            if a.verdict is not critical:
                 continue
             if name in classes:
                 # an in-process monitor's fault is a failure (Phi) once it is permanent;
@@ -723,19 +733,19 @@ class Arbiter:
                 component = a.component
             if component in sch.failure:
                 failures[sch.failure.index(component)] = 1
-        psi = tuple(int(verdicts[n].verdict) for n in self._known_monitors)
+        psi = tuple([verdicts[n].verdict.value for n in self._known_monitors])
         return State(
-            t_s=obs.t_s,
-            speed_mps=obs.speed_mps,
-            structural=tuple(f[n] for n in sch.structural),
-            temporal=tuple(f[n] for n in sch.temporal),
-            traffic=f[sch.traffic] if sch.traffic else 0.0,
-            controller=self._switching.active,
-            failures=tuple(failures),
-            monitors=psi,
-            switches=self._switching.switches,
-            segment=obs.segment or 0,
-            segment_remaining_m=obs.segment_remaining_m,
+            obs.t_s,
+            obs.speed_mps,
+            tuple([f[n] for n in sch.structural]),
+            tuple([f[n] for n in sch.temporal]),
+            f[sch.traffic] if sch.traffic else 0.0,
+            self._switching.active,
+            tuple(failures),
+            psi,
+            self._switching.switches,
+            obs.segment or 0,
+            obs.segment_remaining_m,
         )
 
     def _finish(self, ctx: _Step, decision: Decision, *, count_step: bool = True) -> None:

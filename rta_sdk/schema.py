@@ -14,7 +14,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
-from .errors import ConfigError
+from .errors import ConfigError, ObservationError
+
+_MISSING = object()
 
 
 class FeatureKind(str, Enum):
@@ -60,7 +62,7 @@ class Feature:
 class FeatureSchema:
     """An ordered set of features, grouped by kind."""
 
-    __slots__ = ("_by_name", "failure", "features", "structural", "temporal", "traffic")
+    __slots__ = ("_by_name", "_fast", "failure", "features", "structural", "temporal", "traffic")
 
     def __init__(self, features: Iterable[Feature]) -> None:
         self.features: tuple[Feature, ...] = tuple(features)
@@ -74,6 +76,7 @@ class FeatureSchema:
             raise ConfigError("schema: at most one traffic feature is allowed")
         self.traffic: str | None = traffic[0] if traffic else None
         self.failure = tuple(f.name for f in self.features if f.kind is FeatureKind.FAILURE)
+        self._fast = tuple((f.name, float(f.low), float(f.high), f.integer) for f in self.features)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -85,6 +88,33 @@ class FeatureSchema:
     def __contains__(self, name: object) -> bool:
         return name in self._by_name
 
+    def checked(self, values: Mapping[str, object]) -> dict[str, float]:
+        """Every feature of the schema from ``values``, as floats in schema order.
+
+        Raises ObservationError listing every problem (:meth:`problems`). Plain floats and
+        ints inside their range take a fast path; anything else gets the full check.
+        """
+        out: dict[str, float] = {}
+        for name, low, high, integer in self._fast:
+            v = values.get(name, _MISSING)
+            tp = type(v)
+            if tp is float or tp is int:
+                try:
+                    x = float(v)  # type: ignore[arg-type]
+                except OverflowError:
+                    break
+                if low <= x <= high and x - x == 0.0 and (not integer or x.is_integer()):
+                    out[name] = x
+                    continue
+            break
+        else:
+            if len(values) == len(out):
+                return out
+        problems = self.problems(values)
+        if problems:
+            raise ObservationError("observation.features: " + "; ".join(problems))
+        return {f.name: float(values[f.name]) for f in self.features}  # type: ignore[arg-type]
+
     def problems(self, values: Mapping[str, object]) -> list[str]:
         """Every reason ``values`` is not a complete, valid assignment of this schema."""
         out: list[str] = []
@@ -95,9 +125,11 @@ class FeatureSchema:
             p = f.problem(values[f.name])
             if p:
                 out.append(p)
-        extra = sorted(set(values) - set(self._by_name))
+        extra = sorted(
+            repr(k)[:40] if not isinstance(k, str) else k for k in set(values) - set(self._by_name)
+        )
         if extra:
-            out.append(f"unknown features {extra}; allowed: {list(self._by_name)}")
+            out.append(f"unknown features {extra[:10]}; allowed: {list(self._by_name)}")
         return out
 
     def vector(

@@ -160,18 +160,23 @@ MAX_NAME_CHARS = 128  # longest monitor or input name
 
 def real(name: str, value: object) -> float:
     """``value`` as a finite float (any real number type but bool), or ObservationError."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ObservationError(f"{name}: expected a number, got {type(value).__name__}")
-    try:
-        v = float(value)
-    except (OverflowError, ValueError, TypeError) as exc:
-        raise ObservationError(f"{name}: not representable as a number ({exc})") from None
+    if type(value) is float:  # the common case first: no ABC check
+        v = value
+    else:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ObservationError(f"{name}: expected a number, got {type(value).__name__}")
+        try:
+            v = float(value)
+        except (OverflowError, ValueError, TypeError) as exc:
+            raise ObservationError(f"{name}: not representable as a number ({exc})") from None
     if not math.isfinite(v):
         raise ObservationError(f"{name}: not a finite number ({v})")
     return v
 
 
 def _name(where: str, key: object) -> str:
+    if type(key) is str and 0 < len(key) <= MAX_NAME_CHARS:
+        return key
     if not isinstance(key, str) or not key or len(key) > MAX_NAME_CHARS:
         shown = repr(key)[:40]
         raise ObservationError(
@@ -181,7 +186,7 @@ def _name(where: str, key: object) -> str:
 
 
 def _table(where: str, value: object) -> Mapping[Any, Any]:
-    if not isinstance(value, Mapping):
+    if type(value) is not dict and not isinstance(value, Mapping):
         raise ObservationError(f"{where}: expected a mapping, got {type(value).__name__}")
     if len(value) > MAX_ENTRIES:
         raise ObservationError(f"{where}: {len(value)} entries, at most {MAX_ENTRIES}")
@@ -252,10 +257,8 @@ def _observation(
     v = real("observation.speed_mps", speed_mps)
     if v < 0:
         raise ObservationError(f"observation.speed_mps: must be >= 0, got {v:g}")
-    feats = {
-        _name("observation.features", k): x
-        for k, x in _table("observation.features", features).items()
-    }
+    # feature names and values are checked against the schema by the arbiter
+    feats = dict(_table("observation.features", features))
     mons = {
         _name("observation.monitors", k): coerce_assessment(f"observation.monitors.{k}", x)
         for k, x in _table("observation.monitors", monitors).items()
