@@ -206,6 +206,7 @@ class Arbiter:
         self.reverse_switches = 0
         self.steps = 0
         self._start_t: float | None = None
+        self._last_event_t: float | None = None
         self._known_monitors: tuple[str, ...] = ()
         self._known_set: frozenset[str] = frozenset()
         self._planning = False
@@ -219,6 +220,12 @@ class Arbiter:
     def active(self) -> str:
         """The controller in charge."""
         return self._ids[self._switching.active]
+
+    @property
+    def shadow(self) -> str | None:
+        """The controller warming up for a reverse handover, if one is pending."""
+        h = self._switching.handover
+        return None if h is None else self._ids[h.target]
 
     @property
     def surrogate(self) -> Surrogate | None:
@@ -348,6 +355,7 @@ class Arbiter:
         if reason is Reason.TIME_REANCHORED:
             self._events.reset()
             self._planning = False
+            self._last_event_t = None
         if reason is not None:
             return self._force(ctx, reason, detail)
         ctx.obs = Observation(
@@ -403,8 +411,20 @@ class Arbiter:
             verdicts.setdefault(n, Assessment(Verdict.UNKNOWN, 0.0, "monitor verdict missing"))
         ctx.verdicts = verdicts
         ctx.state = self._state(obs, verdicts, ctx.classes)
-        ctx.events = self._events.detect(ctx.state)
+        ctx.events = self._events.detect(ctx.state) or self._timer(t)
+        if ctx.events:
+            self._last_event_t = t
         return None
+
+    def _timer(self, t: float) -> tuple[EventKind, ...]:
+        """A TIMER event: a safer rung has driven ``events.redecide_s`` without any event."""
+        after = self.config.events.redecide_s
+        sw = self._switching
+        if after is None or sw.active == 0 or sw.handover is not None or self._planning:
+            return ()
+        if self._last_event_t is not None and t - self._last_event_t >= after:
+            return (EventKind.TIMER,)
+        return ()
 
     def _fixed(self, ctx: _Step) -> Decision | None:
         """Stage 3: the single-controller baselines ignore every alarm by design."""

@@ -58,6 +58,10 @@ class EventsConfig:
     traffic_level_edges: list[float] = field(default_factory=lambda: [2.5, 5.5])
     traffic_hysteresis: float = 0.5  # [traffic units] beyond an edge before the level changes
     monitor_events: bool = True
+    # while a rung other than the performant one drives, with no handover or search pending,
+    # make a TIMER event after this long without any other event, so that the reverse switch
+    # is reconsidered in a scene that does not change (None: only the paper's events)
+    redecide_s: float | None = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -374,6 +378,8 @@ def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
     e = cfg.events
     if e.weather_step <= 0:
         errs.append("events.weather_step: must be > 0")
+    if e.redecide_s is not None and not e.redecide_s > 0:
+        errs.append("events.redecide_s: must be > 0 (or left out)")
     if e.traffic_hysteresis < 0:
         errs.append("events.traffic_hysteresis: must be >= 0")
     if list(e.traffic_level_edges) != sorted(e.traffic_level_edges):

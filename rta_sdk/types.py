@@ -50,6 +50,7 @@ class EventKind(str, Enum):
     REPAIR = "repair"
     TRAFFIC = "traffic"
     MONITOR = "monitor"
+    TIMER = "timer"  # no event for events.redecide_s while a safer rung drives
 
 
 class SwitchKind(str, Enum):

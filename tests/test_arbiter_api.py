@@ -211,13 +211,14 @@ class Scripted:
         return self.answers.pop(0) if self.answers else PlannerAdvice(None, False)
 
 
-def scripted(answers: list[object], cost_ms: float = 0.0, **planning: float):
+def scripted(answers: list[object], cost_ms: float = 0.0, events: dict | None = None):
     clock = FakeClock()
     p = Scripted(answers, clock, cost_ms)
     c = cfg(
         strategy="dynamic-simplex",
         switching={"initial_controller": "safety"},
-        planning={"slice_ms": 1.0, **planning},
+        planning={"slice_ms": 1.0},
+        events=events or {},
     )
     return Arbiter(c, clock=clock, planner=p), p
 
@@ -328,3 +329,24 @@ def test_a_failed_close_adds_to_earlier_record_failures(caplog) -> None:
         a.close()
     assert a.fault_counts["record-write-failed"] == 2
     assert "a decision record could not be written: disk full" in caplog.text
+
+
+def test_a_timer_event_reconsiders_the_reverse_switch_in_a_constant_scene() -> None:
+    answers = [PlannerAdvice(1, True), PlannerAdvice(0, True)]  # keep first, then switch back
+    a, _ = scripted(answers, events={"redecide_s": 10.0})
+    reasons = []
+    for i in range(260):
+        d = a.step(Observation(0.05 * i, 1.0, NOMINAL))
+        reasons.append((round(d.t_s, 2), [e.value for e in d.events], d.reason.value))
+    assert reasons[0] == (0.0, ["start"], "planner-keep")
+    timer = [r for r in reasons if r[1] == ["timer"]]
+    assert timer[0] == (10.0, ["timer"], "reverse-requested")  # 10 s after the last event
+    assert a.active == "performant" and len(timer) == 1  # no timer once performant drives
+
+
+def test_no_timer_events_when_switched_off() -> None:
+    a, _ = scripted([PlannerAdvice(1, True)], events={"redecide_s": None})
+    for i in range(400):
+        d = a.step(Observation(0.05 * i, 1.0, NOMINAL))
+        assert i == 0 or not d.events
+    assert a.active == "safety" and a.shadow is None
