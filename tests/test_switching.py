@@ -46,11 +46,12 @@ def test_set_active_goes_either_way() -> None:
 
 def test_reverse_request_direction_and_domain_rule() -> None:
     sw = routine()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^a reverse switch goes towards index 0$"):
         sw.request_reverse(1, 0.0, OPEN)
     assert sw.request_reverse(0, 0.0, SIGNS) is Reason.DOMAIN_RULE and sw.handover is None
     assert sw.request_reverse(0, 2.0, OPEN) is Reason.REVERSE_REQUESTED
     first = sw.handover
+    assert first is not None and (first.source, first.target, first.started_s) == (1, 0, 2.0)
     assert sw.request_reverse(0, 3.0, OPEN) is Reason.REVERSE_REQUESTED
     assert sw.handover is first  # the same request does not restart the warm-up
 

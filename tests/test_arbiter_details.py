@@ -1,0 +1,252 @@
+"""The exact content of forced and fault decisions: events, details, boundaries, records."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import pytest
+from helpers import NOMINAL
+
+from rta_sdk import Arbiter, Assessment, Observation, Verdict
+from rta_sdk.config import config_from_mapping
+from rta_sdk.records import RecordWriter
+from rta_sdk.testing import FakeClock
+from rta_sdk.types import EventKind, Reason, Scores, SwitchKind
+
+START = (EventKind.START,)
+
+
+def cfg(**over: object):
+    base: dict[str, object] = {"surrogate": {"kind": "table"}}
+    base.update(over)
+    return config_from_mapping(base)
+
+
+def first(a: Arbiter, **kw: object):
+    return a.step(Observation(kw.pop("t", 0.0), kw.pop("speed", 1.0), NOMINAL, **kw))  # type: ignore[arg-type]
+
+
+class Sur:
+    n_controllers = 2
+    digest = "s"
+
+    def __init__(self, out: object, clock: FakeClock | None = None, cost_s: float = 0.0) -> None:
+        self.out, self.clock, self.cost_s = out, clock, cost_s
+
+    def score(self, features: object) -> object:
+        if self.clock is not None:
+            self.clock.advance(self.cost_s)
+        if isinstance(self.out, Exception):
+            raise self.out
+        return self.out
+
+
+GOOD = (Scores(0.5, 0.1), Scores(0.4, 0.01))
+
+
+@pytest.mark.parametrize(
+    "surrogate, reason, detail",
+    [
+        (Sur(RuntimeError("onnx")), Reason.SURROGATE_FAULT, "RuntimeError: onnx"),
+        (Sur(None), Reason.SURROGATE_FAULT, "invalid scores"),
+        (
+            Sur((Scores(0.5, 0.1, False), GOOD[1])),
+            Reason.OUT_OF_DOMAIN,
+            "inputs outside the training support",
+        ),
+    ],
+)
+def test_scoring_faults_keep_their_events_and_detail(surrogate, reason, detail) -> None:
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), surrogate=surrogate)
+    d = first(a)
+    assert (d.reason, d.detail, d.events, d.controller) == (reason, detail, START, "safety")
+    assert d.switched and d.switch_kind is SwitchKind.FORWARD
+
+
+def test_no_surrogate_names_the_model_error() -> None:
+    a = Arbiter(
+        cfg(strategy="simplex", surrogate={"models_dir": "/nonexistent"}), clock=FakeClock()
+    )
+    d = first(a)
+    assert d.reason is Reason.SURROGATE_FAULT and d.events == START
+    assert d.detail == f"no surrogate: {a.model_error}" and "manifest not found" in d.detail
+
+
+@pytest.mark.parametrize("cost_s, fault", [(0.1, False), (0.1001, True)])
+def test_surrogate_budget_boundary(cost_s: float, fault: bool) -> None:
+    clock = FakeClock()
+    a = Arbiter(cfg(strategy="simplex"), clock=clock, surrogate=Sur(GOOD, clock, cost_s))
+    d = first(a)
+    assert d.fault is fault
+    if fault:
+        assert d.detail == "score() took 100.1 ms" and d.events == START
+
+
+def test_scores_of_exactly_one_and_zero_are_valid() -> None:
+    a = Arbiter(
+        cfg(strategy="simplex"),
+        clock=FakeClock(),
+        surrogate=Sur((Scores(1.0, 0.0), Scores(0.0, 1.0))),
+    )
+    d = first(a)
+    assert not d.fault and d.scores == (Scores(1.0, 0.0), Scores(0.0, 1.0))
+
+
+class Check:
+    def __init__(self, out: object, clock: FakeClock | None = None, cost_s: float = 0.0):
+        self.out, self.clock, self.cost_s = out, clock, cost_s
+        self.name = "gap"
+        self.seen: list[tuple[float, float]] = []
+
+    def check(self, state: object, now_s: float) -> object:
+        self.seen.append((state.speed_mps, now_s))  # type: ignore[attr-defined]
+        if self.clock is not None:
+            self.clock.advance(self.cost_s)
+        if isinstance(self.out, Exception):
+            raise self.out
+        return self.out
+
+
+def test_checks_see_the_state_and_their_faults_keep_events_and_detail() -> None:
+    chk = Check(Assessment(Verdict.OK))
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), checks=[chk])
+    first(a, t=2.5, speed=3.25)
+    assert chk.seen == [(3.25, 2.5)]
+    for out, detail in (
+        (RuntimeError("x"), "gap: RuntimeError: x"),
+        (Assessment(Verdict.UNKNOWN), "gap: UNKNOWN"),
+    ):
+        a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), checks=[Check(out)])
+        d = first(a)
+        assert (d.reason, d.detail, d.events) == (Reason.CHECK_FAULT, detail, START)
+
+
+@pytest.mark.parametrize("cost_s, fault", [(0.1, False), (0.1001, True)])
+def test_check_budget_boundary(cost_s: float, fault: bool) -> None:
+    clock = FakeClock()
+    a = Arbiter(
+        cfg(strategy="simplex"), clock=clock, checks=[Check(Assessment(Verdict.OK), clock, cost_s)]
+    )
+    d = first(a)
+    assert d.fault is fault
+    if fault:
+        assert (d.detail, d.events) == ("gap: took 100.1 ms", START)
+
+
+def test_a_check_without_a_readable_name_is_reported_as_check() -> None:
+    class Nameless:
+        @property
+        def name(self) -> str:
+            raise RuntimeError("no name")
+
+        def check(self, state: object, now_s: float) -> Assessment:
+            return Assessment(Verdict.OK)
+
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), checks=[Nameless()])
+    d = first(a)
+    assert d.reason is Reason.CHECK_FAULT and d.detail == "check: RuntimeError: no name"
+
+
+def test_planner_faults_keep_their_events_and_detail() -> None:
+    class Reset:
+        def reset(self, root: object, candidates: object) -> None:
+            self.candidates = candidates
+            raise RuntimeError("tree")
+
+        def think(self, budget_ms: float) -> object:
+            raise AssertionError("never reached")
+
+    p = Reset()
+    c = cfg(strategy="dynamic-simplex", switching={"initial_controller": "safety"})
+    d = first(Arbiter(c, clock=FakeClock(), planner=p))  # type: ignore[arg-type]
+    assert (d.reason, d.detail, d.events) == (
+        Reason.PLANNER_FAULT,
+        "reset: RuntimeError: tree",
+        START,
+    )
+    assert p.candidates == (0, 1)
+
+
+def test_startup_hold_counts_from_the_first_observation() -> None:
+    a = Arbiter(cfg(strategy="simplex", switching={"startup_hold_s": 5.0}), clock=FakeClock())
+    d = first(a, t=100.0)
+    assert (d.reason, d.t_s, d.events) == (Reason.STARTUP_HOLD, 100.0, START)
+    assert first(a, t=104.9).reason is Reason.STARTUP_HOLD
+    assert first(a, t=105.0).reason is Reason.NO_EVENT
+
+
+def test_a_fixed_baseline_returns_with_a_reverse_switch() -> None:
+    a = Arbiter(cfg(strategy="performant-only"), clock=FakeClock())
+    first(a)
+    first(a, t=0.1, speed=-1.0)
+    d = first(a, t=0.2)
+    assert d.switched and d.switch_kind is SwitchKind.REVERSE and d.reason is Reason.FIXED
+    assert first(a, t=0.3).switch_kind is None
+
+
+def test_every_forced_step_is_recorded_even_without_switch_or_event() -> None:
+    buf = io.StringIO()
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), records=RecordWriter(buf))
+    for i in range(5):
+        d = first(a, t=0.1 * i, monitors={"occ": "CRITICAL"})
+    assert not d.switched and not d.events and d.reason is Reason.CRITICAL_ALARM
+    recs = [json.loads(x) for x in buf.getvalue().splitlines()]
+    assert [r["reason"] for r in recs] == ["critical-alarm"] * 5
+    assert a.planning is False
+
+
+def test_the_last_resort_decision_keeps_time_and_events() -> None:
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock())
+    first(a)
+
+    class Broken(type(a._switching)):  # type: ignore[misc]
+        __slots__ = ()
+
+        def forward(self, target: int) -> bool:
+            raise RuntimeError("switching")
+
+    a._switching.__class__ = Broken
+    d = first(a, t=0.5, monitors={"occ": "CRITICAL"})
+    assert (d.t_s, d.controller, d.switched, d.reason, d.fault) == (
+        0.5,
+        "safety",
+        False,
+        Reason.CRITICAL_ALARM,
+        True,
+    )
+    assert d.events == (EventKind.MONITOR,) and d.detail.endswith("RuntimeError: switching")
+    assert a._switching.handover is None
+
+
+def test_handover_at_exactly_the_speed_in_a_forbidden_place_is_a_domain_rule() -> None:
+    c = cfg(strategy="d-myopic", switching={"warmup_s": 0.0, "handover_speed_mps": 6.0})
+    a = Arbiter(c, clock=FakeClock())
+    first(a)
+    a.step(Observation(0.1, 6.0, {**NOMINAL, "camera_center_failed": 1.0}))
+    d = a.step(Observation(0.2, 6.0, NOMINAL))
+    assert d.reason is Reason.REVERSE_REQUESTED
+    d = a.step(Observation(0.3, 6.0, {**NOMINAL, "traffic_signs": 1.0}))
+    assert d.reason is Reason.DOMAIN_RULE and d.events == (EventKind.SCENE,)
+    d = a.step(Observation(0.4, 6.0, NOMINAL))  # an event: the reverse decision is made again
+    assert d.reason is Reason.REVERSE_REQUESTED and d.events == (EventKind.SCENE,)
+    d = a.step(Observation(0.45, 6.0, NOMINAL))
+    assert (d.reason, d.t_s, d.events, d.controller) == (
+        Reason.HANDOVER_DONE,
+        0.45,
+        (),
+        "performant",
+    )
+
+
+def test_handover_and_planning_decisions_carry_time_and_events() -> None:
+    c = cfg(strategy="greedy-simplex", switching={"warmup_s": 0.5})
+    a = Arbiter(c, clock=FakeClock())
+    first(a)
+    a.step(Observation(0.1, 1.0, {**NOMINAL, "camera_center_failed": 1.0}))
+    d = a.step(Observation(0.2, 1.0, NOMINAL))
+    assert (d.reason, d.t_s, d.events) == (Reason.REVERSE_REQUESTED, 0.2, (EventKind.REPAIR,))
+    d = a.step(Observation(0.3, 1.0, NOMINAL, monitors={"m": "OK"}))
+    assert (d.reason, d.t_s, d.events) == (Reason.REVERSE_REQUESTED, 0.3, (EventKind.MONITOR,))
+    d = a.step(Observation(0.4, 1.0, NOMINAL, monitors={"m": "OK"}))
+    assert (d.reason, d.t_s, d.events) == (Reason.HANDOVER_WARMUP, 0.4, ())
