@@ -344,13 +344,19 @@ def make_executor(
     raise ConfigError(f"executor: {kind!r} is not allowed; allowed values: {list(KINDS)}")
 
 
-def add_executor_arguments(parser: Any, default_workers: int) -> None:
+def add_executor_arguments(
+    parser: Any, default_workers: int, workers_flags: Sequence[str] = ("--workers",)
+) -> None:
     """``--executor``, ``--workers``, ``--address`` and ``--retries`` for a campaign command."""
     parser.add_argument(
         "--executor", default="local", choices=KINDS, help="where tasks run (ray: extra 'ray')"
     )
     parser.add_argument(
-        "--workers", type=int, default=default_workers, help="worker processes or Ray actors"
+        *workers_flags,
+        dest="workers",
+        type=int,
+        default=default_workers,
+        help="worker processes or Ray actors",
     )
     parser.add_argument(
         "--address",

@@ -26,7 +26,7 @@ def add_parser(sub: Any) -> None:
         "through the arbiter. Exit codes: 0 clean, 1 replayed with problems in the data, "
         "2 usage or input error.",
     )
-    p.add_argument("log")
+    p.add_argument("log", nargs="+", help="a log; several logs, folders or globs: fleet replay")
     p.add_argument("--dbc", default=None, help="DBC file (default: the map's)")
     p.add_argument(
         "--map",
@@ -55,6 +55,18 @@ def add_parser(sub: Any) -> None:
         help="write OUT.json (summary) and OUT.png (timeline, extra: plot)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    fleet = p.add_argument_group("fleet replay (several logs, or --jobs)")
+    from rta_sdk.executor import add_executor_arguments
+
+    add_executor_arguments(fleet, 0, workers_flags=("--jobs", "-j"))
+    fleet.add_argument("--report-dir", default=None, help="one report per log in this folder")
+    fleet.add_argument("--records-dir", default=None, help="one records file per log here")
+    fleet.add_argument(
+        "--aggregate",
+        default=None,
+        metavar="FILE",
+        help="write per-log summaries and the aggregate as JSON",
+    )
     p.set_defaults(func=run)
 
 
@@ -83,6 +95,13 @@ def _python_can_without_mf4(log: str) -> Iterator[None]:
 
 def run(args: argparse.Namespace) -> int:
     from rta_sdk import ConfigError, RtaError, load_config
+
+    from .fleet import expand_logs
+
+    logs = expand_logs(args.log)
+    if len(logs) != 1 or args.workers:
+        return run_fleet_command(args, logs)
+    args.log = logs[0]
 
     if args.pace is not None and not (args.pace > 0 and args.pace < float("inf")):
         _err(f"--pace: must be > 0, got {args.pace}")
@@ -171,3 +190,77 @@ def _print_summary(rep: Any) -> None:
             parts.append(f"silent {s['silent_steps']} steps (no sample for max_gap_s)")
         if parts:
             print(f"speed source {name}: " + "; ".join(parts))
+
+
+def run_fleet_command(args: argparse.Namespace, logs: list[str]) -> int:
+    """Many logs in parallel: one summary line and report per log, then the aggregate."""
+    import os
+    from pathlib import Path
+
+    from rta_sdk.errors import ConfigError
+    from rta_sdk.executor import executor_from_args
+
+    from .fleet import ReplayTask, report_prefix, run_fleet
+
+    if not logs:
+        _err("no log files found")
+        return 2
+    if args.report or args.records:
+        _err("with several logs use --report-dir and --records-dir")
+        return 2
+    if args.realtime or args.pace:
+        _err("fleet replay runs as fast as possible (no --realtime, --pace)")
+        return 2
+    for d in (args.report_dir, args.records_dir):
+        if d:
+            os.makedirs(d, exist_ok=True)
+    tasks = [
+        ReplayTask(
+            log,
+            args.map,
+            args.dbc,
+            args.config,
+            args.strict_dbc,
+            report_prefix(args.report_dir, log, i),
+            None
+            if not args.records_dir
+            else str(Path(args.records_dir) / f"{i:04d}-{Path(log).name}.jsonl"),
+        )
+        for i, log in enumerate(logs)
+    ]
+    if not args.workers:
+        args.workers = min(len(tasks), os.cpu_count() or 1)
+    try:
+        ex = executor_from_args(args)
+    except ConfigError as exc:
+        for p in exc.problems:
+            _err(p)
+        return 2
+    try:
+        per_log, agg = run_fleet(tasks, ex)
+    finally:
+        close = getattr(ex, "close", None)
+        if close is not None:
+            close()
+    for s in per_log:
+        rate = f", {s['frames_per_s']:g} frames/s" if s.get("frames_per_s") else ""
+        print(
+            f"{s['log']}: exit {s['exit_code']}, steps {s.get('steps', 0)}, "
+            f"faults {s.get('faults') or '{}'}{rate}"
+        )
+        for p in s.get("problems", []):
+            _err(f"{s['log']}: {p}")
+    print(
+        f"{agg['logs']} logs: {agg['steps']} steps, switches forward "
+        f"{agg['forward_switches']}, reverse {agg['reverse_switches']}; faults "
+        f"{agg['faults'] or '{}'}; {agg['frames']} frames, {agg['frames_per_cpu_s']} frames "
+        "per CPU second"
+    )
+    if args.aggregate:
+        Path(args.aggregate).write_text(
+            json.dumps({"logs": per_log, "aggregate": agg}, indent=2) + "\n", encoding="utf-8"
+        )
+        print(f"wrote {args.aggregate}")
+    if args.json:
+        print(json.dumps(agg))
+    return int(agg["exit_code"])
