@@ -4,6 +4,13 @@ Zenoh calls the subscribers' callbacks on its own threads; each hands the raw by
 core, which processes them on that thread when the arbiter is free (docs/bridge.md, and
 :mod:`.core` for the threading). One worker thread ticks when no observation comes, picks up
 what arrived while the arbiter was busy, and publishes the status.
+
+What is published and subscribed where, and in which format, is the :class:`Transport`'s:
+:class:`JsonTransport` (the ``[keys]``, wire format v1) unless the config's ``[ros2]``
+section is enabled, which loads the ``ros2`` transport plug-in (entry point group
+``rta_sdk.bridge_transports``, extra ``ros2``: ROS 2 messages over rmw_zenoh,
+docs/ros2.md). The records key, the status key and queryable and the liveliness token
+``keys.liveliness`` are the bridge's own, whatever the transport.
 """
 
 from __future__ import annotations
@@ -14,16 +21,20 @@ import re
 import signal
 import sys
 import threading
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
-from rta_sdk import RtaConfig, RtaError, load_config
+from rta_sdk import MissingExtraError, RtaConfig, RtaError, load_config
 from rta_sdk.records import RecordWriter
 
+from .codec import JsonWire, WireFormat
 from .config import BridgeConfig
 from .core import OBSERVATION, BridgeCore
 from .wire import encode
+
+TRANSPORTS_GROUP = "rta_sdk.bridge_transports"
 
 # a controller id is one chunk of a key expression
 _ID = re.compile(r"[A-Za-z0-9_\-]{1,64}")
@@ -83,75 +94,50 @@ def zenoh_config(cfg: BridgeConfig) -> Any:
     return c
 
 
-def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
-    if not cfg.arbiter.config:
-        return load_config()
-    p = Path(cfg.arbiter.config)
-    return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
+class Transport(Protocol):
+    """Where and how the bridge's inputs and its output travel. ``open_output`` comes first
+    (the core needs the output), ``open_inputs`` once the core exists; ``close`` undeclares
+    everything the transport declared and never raises."""
+
+    @property
+    def wire(self) -> WireFormat: ...
+
+    def open_output(self, session: Any) -> Callable[[bytes], None]: ...
+
+    def open_inputs(self, session: Any, core: BridgeCore) -> None: ...
+
+    def publish_status(self, status: Mapping[str, Any]) -> None: ...
+
+    def describe(self) -> str: ...
+
+    def close(self) -> None: ...
 
 
-class Bridge:
-    """The daemon: ``open()``, ``run()`` until ``stop`` is set, ``close()``; or a context
-    manager around ``open``/``close`` with ``start()`` running the worker in a thread."""
+class JsonTransport:
+    """Wire format v1 on the ``[keys]`` (docs/bridge.md)."""
 
-    def __init__(self, cfg: BridgeConfig, arbiter_cfg: RtaConfig | None = None) -> None:
+    def __init__(self, cfg: BridgeConfig, controllers: Sequence[str]) -> None:
         self.cfg = cfg
-        self._base_cfg = arbiter_cfg if arbiter_cfg is not None else load_arbiter_config(cfg)
-        bad = [c.id for c in self._base_cfg.controllers if not _ID.fullmatch(c.id)]
-        if bad:
-            raise BridgeError(
-                f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
-            )
-        self.controllers = [c.id for c in self._base_cfg.controllers]
-        self.stop = threading.Event()
-        self._wake = threading.Event()
-        self._session: Any = None
+        self.controllers = list(controllers)
+        self.wire: WireFormat = JsonWire(cfg)
         self._entities: list[Any] = []
-        self._token: Any = None
-        self._file: IO[str] | None = None
-        self._records: RecordWriter | None = None
-        self._sink: _Publish | None = None
-        self._thread: threading.Thread | None = None
-        self.core: BridgeCore | None = None
 
-    # -- zenoh side --------------------------------------------------------------------
-    def open(self) -> None:
+    def open_output(self, session: Any) -> Callable[[bytes], None]:
         import zenoh
 
-        k = self.cfg.keys
-        try:
-            self._session = zenoh.open(zenoh_config(self.cfg))
-        except BridgeError:
-            raise
-        except Exception as exc:
-            z = self.cfg.zenoh
-            where = f"listen on {z.listen}" if z.listen else ""
-            if z.connect:
-                where += f" connect to {z.connect}"
-            raise BridgeError(f"cannot open the zenoh session ({where.strip()}): {exc}") from exc
-        s = self._session
-        out = s.declare_publisher(
-            k.output,
+        out = session.declare_publisher(
+            self.cfg.keys.output,
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
         )
-        self._status_pub = s.declare_publisher(k.status, encoding=zenoh.Encoding.APPLICATION_JSON)
-        rec_pub = s.declare_publisher(k.records, encoding=zenoh.Encoding.APPLICATION_JSON)
-        self._entities += [out, self._status_pub, rec_pub]
-        if self.cfg.arbiter.records_path:
-            p = Path(self.cfg.arbiter.records_path)
-            p = p if p.is_absolute() else Path(self.cfg.base_dir) / p
-            try:
-                self._file = open(p, "a", encoding="utf-8")
-            except OSError as exc:
-                raise BridgeError(f"{p}: cannot open the records file ({exc})") from exc
-        self._sink = _Publish(rec_pub, self._file)
-        self._records = RecordWriter(self._sink)  # type: ignore[arg-type]
-        core = BridgeCore(self.cfg, self._base_cfg, out.put, records=self._records)
-        core.wake = self._wake.set
-        self.core = core
+        self._entities.append(out)
+        put: Callable[[bytes], None] = out.put
+        return put
+
+    def open_inputs(self, session: Any, core: BridgeCore) -> None:
+        k = self.cfg.keys
         max_bytes = self.cfg.limits.max_payload_bytes
 
         def on_obs(sample: Any) -> None:
@@ -184,10 +170,129 @@ class Bridge:
             except Exception as exc:  # policy: a callback never raises into zenoh
                 core.errors.append(f"command callback: {type(exc).__name__}: {exc}"[:250])
 
-        self._entities.append(s.declare_subscriber(k.observation, on_obs))
+        self._entities.append(session.declare_subscriber(k.observation, on_obs))
         # one subscription for the whole prefix: commands of every controller, and anything
         # else published there is counted as an unknown key rather than silently unseen
-        self._entities.append(s.declare_subscriber(f"{prefix}**", on_cmd))
+        self._entities.append(session.declare_subscriber(f"{prefix}**", on_cmd))
+
+    def publish_status(self, status: Mapping[str, Any]) -> None:
+        return None  # the bridge's JSON status is this transport's status
+
+    def describe(self) -> str:
+        return f"output {self.cfg.keys.output}"
+
+    def close(self) -> None:
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # a session already closed: nothing left to undeclare
+                continue
+        self._entities.clear()
+
+
+def make_transport(cfg: BridgeConfig, controllers: Sequence[str]) -> Transport:
+    """JSON on the ``[keys]``, or the ROS 2 plug-in when ``[ros2] enabled = true``. The
+    plug-in also checks a disabled ``[ros2]`` section when it is installed, so that a typo
+    there is not silently ignored."""
+    section = cfg.ros2
+    enabled = section.get("enabled", False)
+    if not section or (enabled is False and not _plugin_installed("ros2")):
+        return JsonTransport(cfg, controllers)
+    factory = _plugin("ros2")
+    t: Transport = factory(cfg, controllers)  # checks the section, raises ConfigError
+    return t if enabled is True else JsonTransport(cfg, controllers)
+
+
+def _plugin_installed(name: str) -> bool:
+    from importlib import metadata
+
+    return any(ep.name == name for ep in metadata.entry_points(group=TRANSPORTS_GROUP))
+
+
+def _plugin(name: str) -> Callable[..., Any]:
+    from importlib import metadata
+
+    for ep in metadata.entry_points(group=TRANSPORTS_GROUP):
+        if ep.name == name:
+            try:
+                factory: Callable[..., Any] = ep.load()
+            except MissingExtraError:
+                raise
+            except ImportError as exc:
+                raise MissingExtraError(str(exc.name or exc), name) from exc
+            return factory
+    raise BridgeError(
+        f"[{name}] is enabled but no '{name}' transport is installed: pip install 'rta-sdk[{name}]'"
+    )
+
+
+def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
+    if not cfg.arbiter.config:
+        return load_config()
+    p = Path(cfg.arbiter.config)
+    return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
+
+
+class Bridge:
+    """The daemon: ``open()``, ``run()`` until ``stop`` is set, ``close()``; or a context
+    manager around ``open``/``close`` with ``start()`` running the worker in a thread."""
+
+    def __init__(self, cfg: BridgeConfig, arbiter_cfg: RtaConfig | None = None) -> None:
+        self.cfg = cfg
+        self._base_cfg = arbiter_cfg if arbiter_cfg is not None else load_arbiter_config(cfg)
+        bad = [c.id for c in self._base_cfg.controllers if not _ID.fullmatch(c.id)]
+        if bad:
+            raise BridgeError(
+                f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
+            )
+        self.controllers = [c.id for c in self._base_cfg.controllers]
+        self.transport = make_transport(cfg, self.controllers)
+        self.stop = threading.Event()
+        self._wake = threading.Event()
+        self._session: Any = None
+        self._entities: list[Any] = []
+        self._token: Any = None
+        self._file: IO[str] | None = None
+        self._records: RecordWriter | None = None
+        self._sink: _Publish | None = None
+        self._thread: threading.Thread | None = None
+        self.core: BridgeCore | None = None
+
+    # -- zenoh side --------------------------------------------------------------------
+    def open(self) -> None:
+        import zenoh
+
+        k = self.cfg.keys
+        try:
+            self._session = zenoh.open(zenoh_config(self.cfg))
+        except BridgeError:
+            raise
+        except Exception as exc:
+            z = self.cfg.zenoh
+            where = f"listen on {z.listen}" if z.listen else ""
+            if z.connect:
+                where += f" connect to {z.connect}"
+            raise BridgeError(f"cannot open the zenoh session ({where.strip()}): {exc}") from exc
+        s = self._session
+        output = self.transport.open_output(s)
+        self._status_pub = s.declare_publisher(k.status, encoding=zenoh.Encoding.APPLICATION_JSON)
+        rec_pub = s.declare_publisher(k.records, encoding=zenoh.Encoding.APPLICATION_JSON)
+        self._entities += [self._status_pub, rec_pub]
+        if self.cfg.arbiter.records_path:
+            p = Path(self.cfg.arbiter.records_path)
+            p = p if p.is_absolute() else Path(self.cfg.base_dir) / p
+            try:
+                self._file = open(p, "a", encoding="utf-8")
+            except OSError as exc:
+                raise BridgeError(f"{p}: cannot open the records file ({exc})") from exc
+        self._sink = _Publish(rec_pub, self._file)
+        self._records = RecordWriter(self._sink)  # type: ignore[arg-type]
+        core = BridgeCore(
+            self.cfg, self._base_cfg, output, records=self._records, wire=self.transport.wire
+        )
+        core.wake = self._wake.set
+        self.core = core
+        self.transport.open_inputs(s, core)
         self._entities.append(s.declare_queryable(k.status, self._on_query))
         self._token = s.liveliness().declare_token(k.liveliness)
 
@@ -197,13 +302,19 @@ class Bridge:
         except Exception:  # a query that went away; nothing to answer
             return
 
-    def status_bytes(self) -> bytes:
+    def status(self) -> dict[str, Any] | None:
         core = self.core
         if core is None:
-            return encode({"controller": None, "reason": "not-started"})
+            return None
         st = core.status()
         sink = self._sink
         st["records_publish_failed"] = sink.failed if sink is not None else 0
+        return st
+
+    def status_bytes(self, st: Mapping[str, Any] | None = None) -> bytes:
+        st = self.status() if st is None else st
+        if st is None:
+            return encode({"controller": None, "reason": "not-started"})
         return json.dumps(st, separators=(",", ":")).encode()
 
     # -- the worker --------------------------------------------------------------------
@@ -220,7 +331,10 @@ class Bridge:
                 wait_ns = core.service()
                 now = clock.now_ns()
                 if now >= next_status:
-                    self._status_pub.put(self.status_bytes())
+                    st = self.status()
+                    self._status_pub.put(self.status_bytes(st))
+                    if st is not None:
+                        self.transport.publish_status(st)
                     next_status = now + status_period
                 wait_ns = min(wait_ns, max(0, next_status - now))
             except Exception as exc:  # policy: the worker never dies; counted in the status
@@ -256,6 +370,7 @@ class Bridge:
             if self._token is not None:
                 self._token.undeclare()
                 self._token = None
+            self.transport.close()
             for e in reversed(self._entities):
                 e.undeclare()
             self._entities.clear()
@@ -303,7 +418,7 @@ def run_daemon(cfg: BridgeConfig) -> int:
     z = cfg.zenoh
     print(
         f"rta bridge: {z.mode} on {z.listen or z.connect}; controllers {b.controllers}; "
-        f"output {cfg.keys.output}",
+        f"{b.transport.describe()}",
         flush=True,
     )
     try:

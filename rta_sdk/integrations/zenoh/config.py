@@ -6,7 +6,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from rta_sdk import ConfigError
 from rta_sdk.config import parse_dataclass, read_toml
@@ -58,6 +58,12 @@ config = ""                      # arbiter TOML (empty: the defaults); an empty
                                  # switching.initial_controller means the safety controller
 records_path = ""                # also append decision records to this file (relative
                                  # paths: to this file's folder)
+
+[ros2]
+# ROS 2 messages over rmw_zenoh instead of the JSON keys (extra ros2, docs/ros2.md):
+# observations from nav_msgs/Odometry + rta_msgs/Scene + diagnostic_msgs/DiagnosticArray,
+# commands per controller topic, one output topic, status as DiagnosticStatus
+enabled = false
 """
 
 
@@ -115,6 +121,8 @@ class BridgeConfig:
     observation: ObservationSection = field(default_factory=ObservationSection)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     arbiter: ArbiterSection = field(default_factory=ArbiterSection)
+    # a transport plug-in's options (docs/ros2.md), checked by the plug-in that reads them
+    ros2: dict[str, Any] = field(default_factory=dict)
     base_dir: str = "."
 
 

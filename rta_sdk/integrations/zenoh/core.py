@@ -19,7 +19,6 @@ over, fail a safety check, which forces the forward switch without touching that
 from __future__ import annotations
 
 import dataclasses
-import json
 import threading
 import time
 from collections import Counter, deque
@@ -40,16 +39,10 @@ from rta_sdk.clock import SYSTEM_CLOCK, Clock
 from rta_sdk.config import InputConfig
 from rta_sdk.records import RecordWriter
 
+from .codec import Codec, InboundLike, JsonWire, ObservationLike, WireFormat
 from .config import BridgeConfig
 from .sequence import Admission, SeqTracker
-from .wire import (
-    CommandMsg,
-    ObservationDecoder,
-    ObservationMsg,
-    WireError,
-    decode_command,
-    encode_output,
-)
+from .wire import WireError
 
 OBSERVATION = "observation"  # the observation's input name (freshness, sequence, counters)
 MAX_UNKNOWN_KEYS = 16  # distinct unknown keys remembered by name in the status
@@ -60,18 +53,26 @@ def command_input(controller: str) -> str:
     return f"command:{controller}"
 
 
-def arbiter_config(cfg: BridgeConfig, base: RtaConfig) -> RtaConfig:
-    """The arbiter config the bridge runs: its inputs' freshness, and the safety controller
-    first in charge unless ``switching.initial_controller`` names one."""
+def arbiter_config(cfg: BridgeConfig, base: RtaConfig, wire: WireFormat | None = None) -> RtaConfig:
+    """The arbiter config the bridge runs: its inputs' freshness (the observation, the
+    wire format's observation parts, every controller's commands), and the safety
+    controller first in charge unless ``switching.initial_controller`` names one."""
     lim = cfg.limits
+    wire = wire if wire is not None else JsonWire(cfg)
     ids = [c.id for c in base.controllers]
-    inputs = [InputConfig(OBSERVATION, lim.observation_max_age_ms, True)] + [
-        # a controller's commands are not safety-relevant inputs of the arbiter: their
-        # staleness matters only for the controller in charge or warming up (the check
-        # below); as monitor state they make decision events when they come back
-        InputConfig(command_input(c), lim.command_max_age_ms, False)
-        for c in ids
-    ]
+    inputs = (
+        [InputConfig(OBSERVATION, lim.observation_max_age_ms, True)]
+        # the parts are as safety-relevant as the observation: the scene features and
+        # monitor verdicts are what the arbiter decides on
+        + [InputConfig(name, age_ms, True) for name, age_ms in wire.parts.items()]
+        + [
+            # a controller's commands are not safety-relevant inputs of the arbiter: their
+            # staleness matters only for the controller in charge or warming up (the check
+            # below); as monitor state they make decision events when they come back
+            InputConfig(command_input(c), wire.command_max_age_ms(c), False)
+            for c in ids
+        ]
+    )
     switching = base.switching
     if not switching.initial_controller:
         switching = dataclasses.replace(switching, initial_controller=ids[-1])
@@ -116,18 +117,19 @@ class CommandsCheck:
             need.append(d.shadow)
         stale = [c for c in need if c != core.safety and core.command_age_ms(c) is None]
         if stale:
+            ages = ", ".join(f"{c} {core.command_max_age_ms[c]:g} ms" for c in stale)
             return Assessment(
                 Verdict.CRITICAL,
                 -1.0,
-                f"commands of {stale} older than {core.cfg.limits.command_max_age_ms:g} ms "
-                "or never received",
+                f"commands of {stale} older than their maximum age ({ages}) or never received",
             )
         return Assessment(Verdict.OK, 0.0, "commands fresh")
 
 
 class BridgeCore:
     """Inputs, arbiter, outputs. ``output`` publishes one output message (bytes);
-    ``records`` receives the arbiter's decision records; ``clock`` is the base clock."""
+    ``records`` receives the arbiter's decision records; ``clock`` is the base clock;
+    ``wire`` the wire format (default: JSON v1)."""
 
     def __init__(
         self,
@@ -136,21 +138,21 @@ class BridgeCore:
         output: Callable[[bytes], None],
         records: RecordWriter | None = None,
         clock: Clock = SYSTEM_CLOCK,
+        wire: WireFormat | None = None,
     ) -> None:
         self.cfg = cfg
         self.clock = SinceStart(clock)
-        self.arbiter_cfg = arbiter_config(cfg, arbiter_cfg)
+        self.wire: WireFormat = wire if wire is not None else JsonWire(cfg)
+        self.arbiter_cfg = arbiter_config(cfg, arbiter_cfg, self.wire)
         self.controllers = tuple(c.id for c in self.arbiter_cfg.controllers)
         self.safety = self.controllers[-1]
+        self.parts = tuple(self.wire.parts)
         self._output = output
         lim = cfg.limits
-        self._max_bytes = lim.max_payload_bytes
-        self._max_depth = lim.max_depth
-        self._cmd_max_ns = int(lim.command_max_age_ms * 1e6)
+        self.command_max_age_ms = {c: self.wire.command_max_age_ms(c) for c in self.controllers}
+        self._cmd_max_ns = {c: int(ms * 1e6) for c, ms in self.command_max_age_ms.items()}
         self._obs_max_ns = int(lim.observation_max_age_ms * 1e6)
         self._period_ns = int(1e9 / lim.rate_hz)
-        self._fallback_json = json.dumps(json.loads(cfg.fallback.payload), separators=(",", ":"))
-        self._ctl_json = {c: json.dumps(c) for c in self.controllers}
         self.arbiter = Arbiter(
             self.arbiter_cfg, checks=[CommandsCheck(self)], clock=self.clock, records=records
         )
@@ -159,14 +161,15 @@ class BridgeCore:
         # idle thinking may request a handover between steps: the commands check sees its
         # target only from the next step's decision on, which a warm-up always waits for
         self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
-        self._decoder = ObservationDecoder(
-            self.schema, frozenset(cfg.observation.monitors), lim.max_payload_bytes
-        )
+        self.codec: Codec = self.wire.codec(self.schema, self.controllers)
         # -- buffers (guarded by _buf_lock), filled by any thread --------------------------
         self._buf_lock = threading.Lock()
-        self._obs_buf: deque[tuple[int, bytes]] = deque(maxlen=lim.ring_size)
-        self._cmd_buf: dict[str, deque[tuple[int, bytes]]] = {
+        self._obs_buf: deque[tuple[int, Any]] = deque(maxlen=lim.ring_size)
+        self._cmd_buf: dict[str, deque[tuple[int, Any]]] = {
             c: deque(maxlen=lim.ring_size) for c in self.controllers
+        }
+        self._part_buf: dict[str, deque[tuple[int, Any]]] = {
+            p: deque(maxlen=lim.ring_size) for p in self.parts
         }
         self._dirty: list[str] = []  # keys with buffered messages, in arrival order
         self.closed = False
@@ -178,12 +181,15 @@ class BridgeCore:
         # -- everything below is owned by whoever holds _lock -----------------------------
         self._lock = threading.Lock()
         self.wake: Callable[[], None] = _nothing
-        self._seq = {OBSERVATION: SeqTracker(self._obs_max_ns)} | {
-            c: SeqTracker(self._cmd_max_ns) for c in self.controllers
-        }
-        self._obs: ObservationMsg | None = None
+        self._seq = (
+            {OBSERVATION: SeqTracker(self._obs_max_ns)}
+            | {p: SeqTracker(int(self.wire.parts[p] * 1e6)) for p in self.parts}
+            | {c: SeqTracker(self._cmd_max_ns[c]) for c in self.controllers}
+        )
+        self._obs: ObservationLike | None = None
         self._obs_rx = 0
-        self._cmd: dict[str, tuple[int, CommandMsg]] = {}
+        self._cmd: dict[str, tuple[int, InboundLike]] = {}
+        self._part: dict[str, tuple[int, Any]] = {}  # the latest accepted body of each part
         self._now = 0  # the time of the step in progress [ns since start]
         self._last_obs_step = -(1 << 62)
         self._last_tick = -(1 << 62)
@@ -202,15 +208,23 @@ class BridgeCore:
         }
 
     # -- offering (any thread) --------------------------------------------------------------
-    def offer_observation(self, data: bytes) -> None:
+    def offer_observation(self, data: Any) -> None:
         self._offer(self._obs_buf, OBSERVATION, data)
 
-    def offer_command(self, controller: str, data: bytes) -> None:
+    def offer_command(self, controller: str, data: Any) -> None:
         buf = self._cmd_buf.get(controller)
         if buf is None:
             self.offer_unknown(f"controller {controller!r}")
             return
         self._offer(buf, controller, data)
+
+    def offer_part(self, name: str, data: Any) -> None:
+        """An observation part (a name of ``wire.parts``)."""
+        buf = self._part_buf.get(name)
+        if buf is None:
+            self.offer_unknown(f"part {name!r}")
+            return
+        self._offer(buf, name, data)
 
     def offer_unknown(self, key: str) -> None:
         """A message on a key under the command prefix that names no controller's command."""
@@ -224,12 +238,23 @@ class BridgeCore:
 
     def offer_oversized(self, name: str, size: int) -> None:
         """A message rejected by its size before it was copied out of the transport."""
-        with self._buf_lock:
-            kind = OBSERVATION if name == OBSERVATION else "command"
-            self.oversized[f"{kind}:oversized"] += 1
-            self.last_oversized[name] = f"oversized: {size} bytes > {self._max_bytes}"
+        self.offer_rejected(
+            name, "oversized", f"{size} bytes > {self.cfg.limits.max_payload_bytes}"
+        )
 
-    def _offer(self, buf: deque[tuple[int, bytes]], name: str, data: bytes) -> None:
+    def offer_rejected(self, name: str, reason: str, detail: str) -> None:
+        """A message the transport rejected before offering it (its size, its key's type
+        or type hash): counted as ``<kind>:<reason>`` like the decoders' rejections."""
+        with self._buf_lock:
+            self.oversized[f"{self._kind(name)}:{reason}"] += 1
+            self.last_oversized[name] = f"{reason}: {detail}"[:300]
+
+    def _kind(self, name: str) -> str:
+        if name == OBSERVATION or name in self._part_buf:
+            return name
+        return "command"
+
+    def _offer(self, buf: deque[tuple[int, Any]], name: str, data: Any) -> None:
         rx = self.clock.now_ns()
         with self._buf_lock:
             if len(buf) == buf.maxlen:
@@ -277,12 +302,17 @@ class BridgeCore:
                 if not self._dirty:
                     return
                 dirty, self._dirty = self._dirty, []
-                obs: list[tuple[int, bytes]] = []
+                obs: list[tuple[int, Any]] = []
                 cmds = []
+                parts = []
                 for name in dirty:
                     if name == OBSERVATION:
                         obs = list(self._obs_buf)
                         self._obs_buf.clear()
+                    elif name in self._part_buf:
+                        b = self._part_buf[name]
+                        parts.append((name, list(b)))
+                        b.clear()
                     else:
                         b = self._cmd_buf[name]
                         cmds.append((name, list(b)))
@@ -296,6 +326,10 @@ class BridgeCore:
                     self._took["command"].append(self.clock.now_ns() - items[-1][0])
                 elif new:
                     self.counts[f"suppressed:{c}"] += new
+            # parts before the observations that arrived with them: a step sees the newest
+            for p, items in parts:
+                for rx, data in items:
+                    self._guard(self._accept_part, p, rx, data)
             for rx, data in obs:
                 if self._guard(self._accept_observation, OBSERVATION, rx, data):
                     now = self.clock.now_ns()
@@ -303,25 +337,26 @@ class BridgeCore:
                     self._publish(self._step(now), now, "observation")
                     self._took[OBSERVATION].append(self.clock.now_ns() - rx)
 
-    def _guard(
-        self, fn: Callable[[str, int, bytes], bool], name: str, rx: int, data: bytes
-    ) -> bool:
+    def _guard(self, fn: Callable[[str, int, Any], bool], name: str, rx: int, data: Any) -> bool:
         try:
             return fn(name, rx, data)
         except WireError as exc:
-            self._reject(name, exc)
+            self._reject(name, exc.reason, str(exc))
         except Exception as exc:  # policy: no message ends the process; counted and kept
-            self._reject(name, WireError("internal-error", f"{type(exc).__name__}: {exc}"))
+            reason = getattr(exc, "reason", None)
+            if isinstance(exc, ValueError) and isinstance(reason, str) and reason:
+                self._reject(name, reason, str(exc))  # a plug-in codec's rejection
+                return False
+            self._reject(name, "internal-error", f"internal-error: {type(exc).__name__}: {exc}")
             self.errors.append(f"{name}: {type(exc).__name__}: {str(exc)[:200]}")
         return False
 
-    def _reject(self, name: str, exc: WireError) -> None:
-        kind = OBSERVATION if name == OBSERVATION else "command"
-        self.rejected[f"{kind}:{exc.reason}"] += 1
-        self.last_rejected[name] = str(exc)[:300]
+    def _reject(self, name: str, reason: str, text: str) -> None:
+        self.rejected[f"{self._kind(name)}:{reason}"] += 1
+        self.last_rejected[name] = text[:300]
 
-    def _accept_command(self, c: str, rx: int, data: bytes) -> bool:
-        msg = decode_command(data, self._max_bytes, c, self._max_depth)
+    def _accept_command(self, c: str, rx: int, data: Any) -> bool:
+        msg = self.codec.command(c, data)
         tracker = self._seq[c]
         if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
             raise WireError("out-of-order", f"{c}: seq {msg.seq} after {tracker.snapshot()['seq']}")
@@ -331,8 +366,19 @@ class BridgeCore:
             self._cmd[c] = (rx, msg)
         return True
 
-    def _accept_observation(self, name: str, rx: int, data: bytes) -> bool:
-        msg = self._decoder.decode(data)
+    def _accept_part(self, p: str, rx: int, data: Any) -> bool:
+        msg = self.codec.part(p, data)
+        tracker = self._seq[p]
+        if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
+            raise WireError("out-of-order", f"{p}: seq {msg.seq} after {tracker.snapshot()['seq']}")
+        tracker.commit(msg.session, msg.seq, rx)
+        prev = self._part.get(p)
+        if prev is None or prev[0] <= rx:
+            self._part[p] = (rx, msg.body)
+        return True
+
+    def _accept_observation(self, name: str, rx: int, data: Any) -> bool:
+        msg = self.codec.observation(data)
         tracker = self._seq[OBSERVATION]
         if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
             raise WireError(
@@ -348,7 +394,7 @@ class BridgeCore:
         if item is None:
             return None
         age = (self._now if now is None else now) - item[0]
-        return age / 1e6 if age <= self._cmd_max_ns else None
+        return age / 1e6 if age <= self._cmd_max_ns[c] else None
 
     def _step(self, now: int) -> Decision:
         self._now = now
@@ -369,7 +415,21 @@ class BridgeCore:
             )
             self.decision = d
             return d
+        if self.parts:
+            bodies = {p: body for p, (_, body) in self._part.items()}
+            composed = self.codec.compose(o, bodies)
+            if isinstance(composed, str):
+                # a part that never came: nothing to decide on, as without an observation
+                self.faults[Reason.STALE_INPUT.value] += 1
+                d = Decision(
+                    t_s, self.safety, False, Reason.STALE_INPUT, fault=True, detail=composed
+                )
+                self.decision = d
+                return d
+            o = composed
         ages = {OBSERVATION: (now - self._obs_rx) / 1e6}
+        for p, (rx, _) in self._part.items():
+            ages[p] = (now - rx) / 1e6
         for c, (rx, _) in self._cmd.items():
             ages[command_input(c)] = (now - rx) / 1e6
         obs = Observation(
@@ -390,16 +450,17 @@ class BridgeCore:
         try:
             c = d.controller
             item = self._cmd.get(c)
-            fresh = item is not None and now - item[0] <= self._cmd_max_ns
+            fresh = item is not None and now - item[0] <= self._cmd_max_ns[c]
+            ctl: str | None
             if item is not None and fresh:
                 cmd = item[1]
-                ctl, src, body = self._ctl_json[c], cmd.seq, cmd.command_json
+                ctl, src, body = c, cmd.seq, cmd.body
             else:
                 # the controller in charge has no fresh command (the safety controller's are
                 # stale, or nothing came yet): the configured fallback, never an old command
-                ctl, src, body = "null", None, self._fallback_json
+                ctl, src, body = None, None, self.codec.fallback
             o = self._obs
-            payload = encode_output(
+            payload = self.codec.output(
                 ctl,
                 self.out_seq + 1,
                 src,
@@ -438,6 +499,7 @@ class BridgeCore:
                 rejected = dict(self.rejected + self.oversized)
                 last_rejected = self.last_rejected | self.last_oversized
             cmd_age = {c: (now - rx) / 1e6 for c, (rx, _) in self._cmd.items()}
+            part_age = {p: (now - rx) / 1e6 for p, (rx, _) in self._part.items()}
             took = {k: list(v) for k, v in self._took.items()}
             st: dict[str, Any] = {
                 "v": 1,
@@ -451,6 +513,8 @@ class BridgeCore:
                 "fallback_active": self.fallback_active,
                 "observation_age_ms": (now - self._obs_rx) / 1e6 if self._obs else None,
                 "command_age_ms": cmd_age,
+                "parts_age_ms": part_age,
+                "wire": self.wire.name,
                 "rejected": rejected,
                 "last_rejected": last_rejected,
                 "out_of_order": {
