@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import tomllib
 
 rosbags = pytest.importorskip("rosbags")
 ze = pytest.importorskip("zenoh.ext")
