@@ -12,7 +12,9 @@ import argparse
 import contextlib
 import json
 import sys
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 DEFAULT_MAP = "toyota_speed"  # a shipped map (importlib.resources), see mapping.SHIPPED
@@ -48,6 +50,12 @@ def add_parser(sub: Any) -> None:
         "--records", default=None, help="decision records, JSON Lines (the file is truncated)"
     )
     p.add_argument("--append-records", action="store_true", help="append to --records instead")
+    p.add_argument(
+        "--mcap",
+        default=None,
+        metavar="FILE",
+        help="also write the decision records as MCAP for Foxglove (extra: mcap)",
+    )
     p.add_argument(
         "--report",
         default=None,
@@ -104,13 +112,15 @@ def run(args: argparse.Namespace) -> int:
                 _err(f"{dbc_path}: skipped line {skip.line}: {skip.reason}")
         cfg = load_config(args.config) if args.config else None
         pace = 1.0 if args.realtime else (args.pace or 0.0)
+        tmp = tempfile.TemporaryDirectory() if args.mcap and not args.records else None
+        records = args.records or (str(Path(tmp.name) / "records.jsonl") if tmp else None)
         rep = replay(
             args.log,
             smap,
             db,
             config=cfg,
             pace=pace,
-            records=args.records,
+            records=records,
             append_records=args.append_records,
         )
         if rep.input_error:
@@ -139,7 +149,12 @@ def run(args: argparse.Namespace) -> int:
             _err(f"note: {n}")
     if args.json:
         print(json.dumps(rep.summary()))
-    return rep.exit_code
+    code: int = rep.exit_code
+    if args.mcap and records:
+        code = max(code, export_mcap(records, args.mcap, "rta replay"))
+    if tmp is not None:
+        tmp.cleanup()
+    return code
 
 
 def _print_summary(rep: Any) -> None:
@@ -171,3 +186,30 @@ def _print_summary(rep: Any) -> None:
             parts.append(f"silent {s['silent_steps']} steps (no sample for max_gap_s)")
         if parts:
             print(f"speed source {name}: " + "; ".join(parts))
+
+
+def export_mcap(records: str, mcap: str, prog: str) -> int:
+    """``records`` (JSON Lines) as MCAP through the exporter plug-in ``mcap`` (entry point
+    group ``rta_sdk.record_exporters``, extra ``mcap``): adapters do not import each other.
+    Returns an exit code: 0 written, 1 some records skipped, 2 nothing written."""
+    from importlib import metadata
+
+    from rta_sdk import RtaError
+
+    eps = [e for e in metadata.entry_points(group="rta_sdk.record_exporters") if e.name == "mcap"]
+    try:
+        if not eps:
+            raise ImportError("no MCAP exporter is installed")
+        export = eps[0].load()
+    except ImportError as exc:
+        print(f"{prog}: --mcap: {exc}: pip install 'rta-sdk[mcap]'", file=sys.stderr)
+        return 2
+    try:
+        summary = export(records, mcap)
+    except RtaError as exc:
+        print(f"{prog}: --mcap: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {mcap} ({summary.written} records, {sum(summary.messages.values())} messages)")
+    for p in summary.problems:
+        print(f"{prog}: --mcap: skipped {p}", file=sys.stderr)
+    return 2 if summary.written == 0 else (1 if summary.skipped else 0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,13 @@ def add_parser(sub: Any) -> None:
     dm.add_argument("--track", type=int, default=1, choices=(1, 2, 3, 4))
     dm.add_argument("--fault", default="permanent", choices=("none", "permanent", "intermittent"))
     dm.add_argument("--seed", type=int, default=3)
+    dm.add_argument("--records", default=None, help="decision records, JSON Lines (truncated)")
+    dm.add_argument(
+        "--mcap",
+        default=None,
+        metavar="FILE",
+        help="the drive's decision records, one per step, as MCAP for Foxglove (extra: mcap)",
+    )
     dm.set_defaults(func=_demo)
     q = s.add_parser("report", help="summary and plots from a results folder")
     q.add_argument("folder")
@@ -109,14 +117,42 @@ def _demo(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    import tempfile
+
+    from rta_sdk import RtaError
+    from rta_sdk.records import RecordWriter
+
     o = Outcomes(data / "historical_segments.csv")
     w = np.loadtxt(data / "weather.csv", delimiter=",", ndmin=2)
-    r = run(o, load_track(data, args.track), "DS", args.fault, args.seed, w, timeline=True)
-    print(f"DS on track {args.track}, fault {args.fault}, seed {args.seed}:")
-    for line in r.timeline:
-        print("  " + line)
-    for k, v in to_row(r).items():
-        print(f"  {k}: {v}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.records or (str(Path(tmp) / "records.jsonl") if args.mcap else None)
+        try:
+            writer = RecordWriter(path, mode="w") if path else None
+        except RtaError as exc:
+            print(f"rta eval demo: {exc}", file=sys.stderr)
+            return 2
+        try:
+            r = run(
+                o,
+                load_track(data, args.track),
+                "DS",
+                args.fault,
+                args.seed,
+                w,
+                timeline=True,
+                records=writer,
+                record_every_step=bool(args.mcap),
+            )
+        finally:
+            if writer is not None:
+                writer.close()
+        print(f"DS on track {args.track}, fault {args.fault}, seed {args.seed}:")
+        for line in r.timeline:
+            print("  " + line)
+        for k, v in to_row(r).items():
+            print(f"  {k}: {v}")
+        if args.mcap and path:
+            return export_mcap(path, args.mcap, "rta eval demo")
     return 0
 
 
@@ -126,3 +162,30 @@ def _report(args: argparse.Namespace) -> int:
     for p in report(Path(args.folder)):
         print(f"wrote {p}")
     return 0
+
+
+def export_mcap(records: str, mcap: str, prog: str) -> int:
+    """``records`` (JSON Lines) as MCAP through the exporter plug-in ``mcap`` (entry point
+    group ``rta_sdk.record_exporters``, extra ``mcap``): adapters do not import each other.
+    Returns an exit code: 0 written, 1 some records skipped, 2 nothing written."""
+    from importlib import metadata
+
+    from rta_sdk import RtaError
+
+    eps = [e for e in metadata.entry_points(group="rta_sdk.record_exporters") if e.name == "mcap"]
+    try:
+        if not eps:
+            raise ImportError("no MCAP exporter is installed")
+        export = eps[0].load()
+    except ImportError as exc:
+        print(f"{prog}: --mcap: {exc}: pip install 'rta-sdk[mcap]'", file=sys.stderr)
+        return 2
+    try:
+        summary = export(records, mcap)
+    except RtaError as exc:
+        print(f"{prog}: --mcap: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {mcap} ({summary.written} records, {sum(summary.messages.values())} messages)")
+    for p in summary.problems:
+        print(f"{prog}: --mcap: skipped {p}", file=sys.stderr)
+    return 2 if summary.written == 0 else (1 if summary.skipped else 0)

@@ -25,6 +25,7 @@ import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Observation, Verdict
 from rta_sdk.config import config_from_mapping, route_from_labels
+from rta_sdk.records import RecordWriter
 from rta_sdk.training.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
@@ -132,7 +133,11 @@ def run(
     a1: float = 1.0,
     a3: float = 0.5,
     iterations: int = 500,
+    records: RecordWriter | None = None,
+    record_every_step: bool = False,
 ) -> RunResult:
+    """One drive. ``records``: the arbiter's decision records go there (one per event,
+    switch or fault; one per step with ``record_every_step``)."""
     rng = np.random.default_rng(seed)
     route = route_from_labels(track.labels, track.lengths_m)
     import dataclasses
@@ -145,11 +150,12 @@ def run(
                 "strategy": CONFIGS[config],
                 "reward": {"a1": a1, "a2": 1.0, "a3": a3},
                 "planning": {"max_iterations": iterations, "budget_ms": 6e4, "slice_ms": 6e4},
+                "records": {"every_step": record_every_step},
             }
         ),
         route=route,
     )
-    arb = Arbiter(cfg)
+    arb = Arbiter(cfg, records=records)
     ids = [c.id for c in cfg.controllers]
     res = RunResult(config, track.number, fault, seed)
     w = weathers[int(rng.integers(len(weathers)))].astype(float).copy()
