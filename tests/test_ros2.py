@@ -569,3 +569,19 @@ def test_shipped_scene_msg_matches_the_ros_package_in_docs() -> None:
 if __name__ == "__main__":
     write_fixtures()
     print(f"wrote {GOLDEN}")
+
+
+def test_the_bridge_picks_its_transport_from_the_section(tmp_path) -> None:
+    from rta_sdk.integrations.zenoh.bridge import JsonTransport, make_transport
+    from rta_sdk.integrations.zenoh.config import load_bridge_config
+
+    p = tmp_path / "b.toml"
+    p.write_text("[ros2]\nenabled = false\n")
+    assert isinstance(make_transport(load_bridge_config(p), LADDER), JsonTransport)
+    p.write_text("[ros2]\nenabled = false\nodometri = '/odom'\n")  # a typo is not ignored
+    with pytest.raises(ConfigError, match=r"ros2\.odometri: unknown key"):
+        make_transport(load_bridge_config(p), LADDER)
+    p.write_text(ROS2_EXAMPLE)
+    t = make_transport(load_bridge_config(p), LADDER)
+    assert type(t).__name__ == "Ros2Transport" and t.wire.name == "ros2"
+    assert t.wire.command_max_age_ms("performant") == 200.0
