@@ -192,15 +192,16 @@ class JsonTransport:
 
 def make_transport(cfg: BridgeConfig, controllers: Sequence[str]) -> Transport:
     """JSON on the ``[keys]``, or the ROS 2 plug-in when ``[ros2] enabled = true``. The
-    plug-in also checks a disabled ``[ros2]`` section when it is installed, so that a typo
-    there is not silently ignored."""
+    plug-in also reads a disabled ``[ros2]`` section when it is installed (and returns
+    None), so that a typo there is not silently ignored."""
     section = cfg.ros2
     enabled = section.get("enabled", False)
     if not section or (enabled is False and not _plugin_installed("ros2")):
         return JsonTransport(cfg, controllers)
     factory = _plugin("ros2")
-    t: Transport = factory(cfg, controllers)  # checks the section, raises ConfigError
-    return t if enabled is True else JsonTransport(cfg, controllers)
+    # the plug-in checks the section (ConfigError) and returns None when it is disabled
+    t: Transport | None = factory(cfg, controllers)
+    return t if t is not None else JsonTransport(cfg, controllers)
 
 
 def _plugin_installed(name: str) -> bool:
