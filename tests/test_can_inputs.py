@@ -38,8 +38,8 @@ def run_cli(capfd, *args: str) -> tuple[int, str, str]:
 def test_usage_and_input_errors_exit_2(tmp_path, capfd) -> None:
     rc, _, err = run_cli(capfd, str(tmp_path / "missing.log"))
     assert rc == 2 and "missing.log: no such file" in err
-    rc, _, err = run_cli(capfd, str(tmp_path))
-    assert rc == 2 and "is a directory, not a log file" in err and "no such file" not in err
+    rc, _, err = run_cli(capfd, str(tmp_path))  # a folder is a fleet of logs: here, none
+    assert rc == 2 and f"no log files found in {tmp_path}" in err and "no such file" not in err
     (tmp_path / "x.xyz").write_text("hello")
     rc, _, err = run_cli(capfd, str(tmp_path / "x.xyz"))
     assert rc == 2 and "unknown log format '.xyz'; supported: ['.log'" in err

@@ -12,7 +12,9 @@ import argparse
 import contextlib
 import json
 import sys
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 DEFAULT_MAP = "toyota_speed"  # a shipped map (importlib.resources), see mapping.SHIPPED
@@ -48,6 +50,12 @@ def add_parser(sub: Any) -> None:
         "--records", default=None, help="decision records, JSON Lines (the file is truncated)"
     )
     p.add_argument("--append-records", action="store_true", help="append to --records instead")
+    p.add_argument(
+        "--mcap",
+        default=None,
+        metavar="FILE",
+        help="also write the decision records as MCAP for Foxglove (extra: mcap)",
+    )
     p.add_argument(
         "--report",
         default=None,
@@ -123,13 +131,15 @@ def run(args: argparse.Namespace) -> int:
                 _err(f"{dbc_path}: skipped line {skip.line}: {skip.reason}")
         cfg = load_config(args.config) if args.config else None
         pace = 1.0 if args.realtime else (args.pace or 0.0)
+        tmp = tempfile.TemporaryDirectory() if args.mcap and not args.records else None
+        records = args.records or (str(Path(tmp.name) / "records.jsonl") if tmp else None)
         rep = replay(
             args.log,
             smap,
             db,
             config=cfg,
             pace=pace,
-            records=args.records,
+            records=records,
             append_records=args.append_records,
         )
         if rep.input_error:
@@ -158,7 +168,12 @@ def run(args: argparse.Namespace) -> int:
             _err(f"note: {n}")
     if args.json:
         print(json.dumps(rep.summary()))
-    return rep.exit_code
+    code: int = rep.exit_code
+    if args.mcap and records:
+        code = max(code, export_mcap(records, args.mcap, "rta replay"))
+    if tmp is not None:
+        tmp.cleanup()
+    return code
 
 
 def _print_summary(rep: Any) -> None:
@@ -200,10 +215,10 @@ def run_fleet_command(args: argparse.Namespace, logs: list[str]) -> int:
     from rta_sdk.errors import ConfigError
     from rta_sdk.executor import executor_from_args
 
-    from .fleet import ReplayTask, report_prefix, run_fleet
+    from .fleet import LOG_SUFFIXES, ReplayTask, report_prefix, run_fleet
 
     if not logs:
-        _err("no log files found")
+        _err(f"no log files found in {' '.join(args.log)} (suffixes: {', '.join(LOG_SUFFIXES)})")
         return 2
     if args.report or args.records:
         _err("with several logs use --report-dir and --records-dir")
@@ -264,3 +279,30 @@ def run_fleet_command(args: argparse.Namespace, logs: list[str]) -> int:
     if args.json:
         print(json.dumps(agg))
     return int(agg["exit_code"])
+
+
+def export_mcap(records: str, mcap: str, prog: str) -> int:
+    """``records`` (JSON Lines) as MCAP through the exporter plug-in ``mcap`` (entry point
+    group ``rta_sdk.record_exporters``, extra ``mcap``): adapters do not import each other.
+    Returns an exit code: 0 written, 1 some records skipped, 2 nothing written."""
+    from importlib import metadata
+
+    from rta_sdk import RtaError
+
+    eps = [e for e in metadata.entry_points(group="rta_sdk.record_exporters") if e.name == "mcap"]
+    try:
+        if not eps:
+            raise ImportError("no MCAP exporter is installed")
+        export = eps[0].load()
+    except ImportError as exc:
+        print(f"{prog}: --mcap: {exc}: pip install 'rta-sdk[mcap]'", file=sys.stderr)
+        return 2
+    try:
+        summary = export(records, mcap)
+    except RtaError as exc:
+        print(f"{prog}: --mcap: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {mcap} ({summary.written} records, {sum(summary.messages.values())} messages)")
+    for p in summary.problems:
+        print(f"{prog}: --mcap: skipped {p}", file=sys.stderr)
+    return 2 if summary.written == 0 else (1 if summary.skipped else 0)
