@@ -120,6 +120,16 @@ class PlanningConfig:
     max_depth: int = 16
     default_segment_m: float = 50.0
     seed: int = 0
+    # search implementation: "auto" (the compiled kernel where numba is installed, else the
+    # interpreted search), "python" or "numba" (fails without the `fast` extra)
+    kernel: Literal["auto", "python", "numba"] = "auto"
+    # exploration scaled to the returns: Q normalised by the tree's value range ("minmax")
+    # or plain UCT on raw values ("none", c_uct then assumes returns in [0, 1])
+    value_normalisation: Literal["minmax", "none"] = "minmax"
+    max_tree_nodes: int = 100_000  # nodes below the root, at most
+    max_score_cells: int = 131_072  # score-table cells kept (least recently used dropped)
+    fill_weather_steps: int = 4  # kernel: weather queries around the root filled on a miss
+    max_fill_rows: int = 8192  # kernel: surrogate rows per fill, at most
 
 
 @dataclass(frozen=True, slots=True)
@@ -406,6 +416,18 @@ def _validate(cfg: RtaConfig, schema: FeatureSchema) -> list[str]:
         errs.append("planning.default_segment_m: must be > 0")
     if p.time_discount_tau_s is not None and p.time_discount_tau_s <= 0:
         errs.append("planning.time_discount_tau_s: must be > 0")
+    if p.max_tree_nodes < 1:
+        errs.append("planning.max_tree_nodes: must be >= 1")
+    if p.fill_weather_steps < 0:
+        errs.append("planning.fill_weather_steps: must be >= 0")
+    if p.max_fill_rows < 1:
+        errs.append("planning.max_fill_rows: must be >= 1")
+    if p.max_score_cells < 2 * (p.max_depth + p.max_fill_rows):
+        # one iteration may miss at every step; the table must hold what it reads
+        errs.append(
+            f"planning.max_score_cells: must be >= 2 x (max_depth + max_fill_rows) = "
+            f"{2 * (p.max_depth + p.max_fill_rows)}"
+        )
     for i, inp in enumerate(cfg.monitors.inputs):
         if inp.max_age_ms <= 0:
             errs.append(f"monitors.inputs[{i}].max_age_ms: must be > 0")

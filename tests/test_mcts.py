@@ -81,7 +81,10 @@ def test_root_action_optimal_and_q_converges() -> None:
     best = max(exact, key=exact.get)
     wins = 0
     for seed in range(10):
-        res = MCTS(model, gamma=0.9, max_depth=10, seed=seed).search(root, max_iterations=20_000)
+        # plain UCT on raw values: the convergence statement of the original tests
+        res = MCTS(model, gamma=0.9, max_depth=10, seed=seed, normalise="none").search(
+            root, max_iterations=20_000
+        )
         wins += res.action == best
         # the optimal action's estimate converges to the exact optimal value (stated
         # tolerance: 0.1, 5 % of the value; UCT averages exploring returns, so it is biased
@@ -103,11 +106,26 @@ def test_root_q_converges_for_best_and_bounds_the_rest() -> None:
     best = max(exact, key=exact.get)
     errs = []
     for n in (1_000, 30_000):
-        res = MCTS(model, gamma=0.9, seed=1).search(root, max_iterations=n)
+        res = MCTS(model, gamma=0.9, seed=1, normalise="none").search(root, max_iterations=n)
         errs.append(abs(res.q_values[res.actions.index(best)] - exact[best]))
         for a, qv in zip(res.actions, res.q_values):
             assert qv <= exact[a] + 0.05
     assert errs[1] < 0.05 and errs[1] < errs[0], errs
+
+
+def test_normalised_exploration_converges_more_slowly_but_does() -> None:
+    # min/max normalisation explores more on this SMDP (its Q range is wider than the
+    # gaps at the root): the optimal action still wins, and its Q error shrinks
+    model = Chain()
+    root = ChainState(1, 0)
+    exact = exact_q(model, root, 0.9)
+    best = max(exact, key=exact.get)
+    errs = []
+    for n in (1_000, 10_000, 40_000):
+        res = MCTS(model, gamma=0.9, seed=1).search(root, max_iterations=n)
+        assert res.action == best
+        errs.append(abs(res.q_values[res.actions.index(best)] - exact[best]))
+    assert errs[2] < errs[1] < errs[0] and errs[2] < 0.06, errs
 
 
 def test_time_based_discount() -> None:

@@ -12,26 +12,32 @@ and resets to tau_q after it. The horizon is the end of the ``horizon`` scenes a
 reward is R(s, a) of SPEC section 2, with the switching cost on reverse switches only.
 
 Speed by design, not by cutting the model: states are named tuples; surrogate scores come
-from a table over the discretised state (weather on the generative model's 5-unit grid,
-integer traffic), filled lazily from the surrogate; random numbers are drawn from the
-search's generator in blocks and turned into samples by inverse CDFs; and the random
-rollout runs as one tight loop (:meth:`DynamicSimplexSMDP.rollout`) over the same
-transition function the tree uses.
+from a bounded table over the discretised state (weather on the generative model's lattice,
+:mod:`rta_sdk.planning.space`; integer traffic), filled lazily from the surrogate; random
+numbers are drawn from the search's generator in blocks and turned into samples by inverse
+CDFs; and the random rollout runs as one tight loop (:meth:`DynamicSimplexSMDP.rollout`)
+over the same transition function the tree uses. The compiled kernel
+(:mod:`rta_sdk.planning.kernel`) runs this same transition on arrays.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Hashable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from ..config import RewardConfig
+from ..errors import ConfigError
 from ..reward import switching_cost
+from ..schema import FeatureSchema
 from .generative import GenerativeModels, ParametricGenerativeModels
 from .mcts import Transition
+from .space import TemporalSpace
+from .uniforms import Uniforms as _Uniforms
 
 EV_START, EV_FAILURE, EV_MONITOR, EV_SCENE, EV_SCENE_WEATHER, EV_WEATHER = range(6)
 EVENT_NAMES = ("start", "failure", "monitor", "scene", "scene+weather", "weather")
@@ -73,10 +79,35 @@ class FeatureNames:
 
 class ScoreFn:
     """Per-controller (performance, collision) from a lazily filled table over the
-    discretised planning state: scene, weather snapped to the grid, integer traffic,
-    failures (with the alarm folded into the alarmed component)."""
+    discretised planning state: scene, weather on the temporal lattice
+    (:class:`~rta_sdk.planning.space.TemporalSpace`), integer traffic, failures (with the
+    alarm folded into the alarmed component).
 
-    __slots__ = ("_batch", "_cache", "_grid", "_levels", "_names", "_order", "_surrogate", "calls")
+    Bounded: at most ``max_cells`` cells, kept as two generations (the current one and the
+    one before): a cell found in the old generation moves to the current one, and when the
+    current one holds half the limit the old one is dropped. Recently used cells survive,
+    memory stays flat whatever the weather does, and a lookup stays one dict access.
+    """
+
+    __slots__ = (
+        "_base_cols",
+        "_batch",
+        "_cache",
+        "_fail_cols",
+        "_limit",
+        "_names",
+        "_ncols",
+        "_old",
+        "_order",
+        "_schema",
+        "_space",
+        "_struct_cols",
+        "_surrogate",
+        "_temp_cols",
+        "_traffic_col",
+        "calls",
+        "evicted",
+    )
 
     BLOCK = 160  # rows per batched fill (27 weather cells x 5 traffic levels fit)
 
@@ -84,69 +115,186 @@ class ScoreFn:
         self,
         surrogate: object,
         feature_names: FeatureNames,
-        grid: float = 5.0,
-        traffic_levels: Sequence[float] = TRAFFIC_LEVELS,
+        grid: float | None = None,
+        traffic_levels: Sequence[float] | None = None,
+        *,
+        space: TemporalSpace | None = None,
+        max_cells: int = 65_536,
     ) -> None:
+        if max_cells < 2:
+            raise ConfigError(f"max_cells: must be >= 2, got {max_cells}")
         self._surrogate = surrogate
         self._names = feature_names
-        self._grid = grid
-        self._cache: dict[Hashable, tuple[tuple[float, float], ...]] = {}
-        self.calls = 0
-        self._levels = tuple(traffic_levels)
-        # a surrogate with batched predict() fills a block of neighbours per miss: the
-        # weather grid point and its +-1 step neighbours, traffic levels within +-2
-        self._batch = getattr(surrogate, "predict", None)
         schema = getattr(surrogate, "schema", None)
-        self._order: tuple[str, ...] = tuple(schema.names) if schema is not None else ()
-        if not self._order:
-            self._batch = None
+        self._schema: FeatureSchema | None = schema if isinstance(schema, FeatureSchema) else None
+        if space is None:
+            gen = ParametricGenerativeModels()
+            if traffic_levels is not None and len(traffic_levels):
+                gen = replace(
+                    gen, traffic_low=min(traffic_levels), traffic_high=max(traffic_levels)
+                )
+            space = TemporalSpace.build(
+                feature_names.temporal, gen, self._schema, feature_names.traffic, grid
+            )
+        self._space = space
+        self._cache: dict[Hashable, tuple[tuple[float, float], ...]] = {}
+        self._old: dict[Hashable, tuple[tuple[float, float], ...]] = {}
+        self._limit = int(max_cells)
+        self.calls = 0
+        self.evicted = 0
+        self._order: tuple[str, ...] = tuple(self._schema.names) if self._schema else ()
+        self._batch = _batch_fn(surrogate) if self._order else None
+        self._map_columns()
+
+    def _map_columns(self) -> None:
+        """Where each planner feature goes in the surrogate's input row."""
+        n = self._names
+        pos = {name: i for i, name in enumerate(self._order)}
+        self._ncols = len(self._order)
+        self._struct_cols = [pos.get(x, -1) for x in n.structural]
+        self._temp_cols = [pos.get(x, -1) for x in n.temporal]
+        self._fail_cols = [pos.get(x, -1) for x in n.failure]
+        self._traffic_col = pos.get(n.traffic, -1) if n.traffic else -1
+        self._base_cols = self._struct_cols + self._fail_cols
+        if self._batch is not None:
+            known = set(n.structural) | set(n.temporal) | set(n.failure)
+            if n.traffic:
+                known.add(n.traffic)
+            missing = [x for x in self._order if x not in known]
+            if missing:
+                raise ConfigError(
+                    f"planner features do not cover the surrogate's inputs: missing {missing}"
+                )
+
+    @property
+    def space(self) -> TemporalSpace:
+        return self._space
+
+    @property
+    def schema(self) -> FeatureSchema | None:
+        return self._schema
+
+    @property
+    def batched(self) -> bool:
+        """Whether the surrogate scores many rows in one call."""
+        return self._batch is not None
+
+    @property
+    def max_cells(self) -> int:
+        return self._limit
+
+    def __len__(self) -> int:
+        return len(self._cache) + len(self._old)
+
+    def rows(
+        self,
+        structural: Sequence[float],
+        failures: Sequence[float],
+        temporal: np.ndarray,
+        traffic: np.ndarray,
+    ) -> np.ndarray:
+        """Surrogate input rows [N, F]: one scene and failure vector, ``temporal`` [N, T]
+        and ``traffic`` [N] per row."""
+        n = temporal.shape[0]
+        X = np.empty((n, self._ncols), dtype=np.float64)
+        for col, v in zip(self._base_cols, (*structural, *failures)):
+            if col >= 0:
+                X[:, col] = v
+        for j, col in enumerate(self._temp_cols):
+            if col >= 0:
+                X[:, col] = temporal[:, j]
+        if self._traffic_col >= 0:
+            X[:, self._traffic_col] = traffic
+        return X
+
+    def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched (performance [N, K], collision [N, K]) in one fixed batch shape per size
+        class: onnxruntime re-plans its memory for every new input shape, which made the
+        first call at each new size take milliseconds."""
+        if self._batch is None:
+            raise RuntimeError("the surrogate has no batched predict")
+        count = X.shape[0]
+        block = self.BLOCK
+        while block < count:
+            block *= 2
+        if block > count:
+            X = np.concatenate([X, np.repeat(X[-1:], block - count, axis=0)])
+        self.calls += 1
+        perf, col = self._batch(X)
+        return perf[:count], col[:count]
+
+    def warm(self) -> None:
+        """One batched inference in the fill's batch shape (onnxruntime plans its memory
+        for a new input shape on first use: done when the planner is built)."""
+        sch = self._schema
+        if self._batch is None or sch is None:
+            return
+        n = self.BLOCK
+        low = [sch[x].low if x in sch else 0.0 for x in self._names.temporal]
+        temporal = np.tile(np.asarray(low, dtype=np.float64), (n, 1))
+        X = self.rows(
+            [sch[x].low if x in sch else 0.0 for x in self._names.structural],
+            [0.0] * len(self._names.failure),
+            temporal,
+            np.full(n, self._space.traffic_low),
+        )
+        self.predict(X)
+
+    def _store(self, key: Hashable, value: tuple[tuple[float, float], ...]) -> None:
+        if len(self._cache) >= self._limit // 2:
+            # the current generation is full: it becomes the old one, the old one goes
+            self.evicted += len(self._old)
+            self._old = self._cache
+            self._cache = {}
+        self._cache[key] = value
 
     def _fill_block(
         self, seg: Segment, temporal: tuple[float, ...], traffic: float, failures: tuple[int, ...]
     ) -> None:
-        import itertools
-
-        g = self._grid
-        n = self._names
-        base: dict[str, float] = dict(zip(n.structural, seg.structural))
-        base.update(zip(n.failure, (float(f) for f in failures)))
-        moves = [(-g, 0.0, g) if i < 3 else (0.0,) for i in range(len(temporal))]
-        keys = []
-        rows = []
-        # traffic moves one level per transition: the levels within two of the current one
-        near = [lv for lv in self._levels if abs(lv - traffic) <= 2.0]
-        for dw in itertools.product(*moves):
-            w = tuple(v + d for v, d in zip(temporal, dw))
-            if any(v < 0.0 or v > 100.0 for v in w[:3]):
+        sp = self._space
+        nt = len(sp.names)
+        # weather: the cell and the cells one weather query away (each moving feature at
+        # -moves/0/+moves lattice steps, in bounds); traffic: the levels within two
+        axes: list[tuple[float, ...]] = []
+        for j, v in enumerate(temporal):
+            if j >= nt or not sp.moves[j]:
+                axes.append((float(v),))
                 continue
+            at = sp.index(j, v)
+            m = sp.moves[j]
+            ks = sorted({min(max(at + d, 0), sp.levels[j] - 1) for d in (-m, 0, m)})
+            axes.append(tuple(sp.value(j, x) for x in ks))
+        near = [
+            lv
+            for lv in (sp.traffic_value(i) for i in range(sp.traffic_levels))
+            if abs(lv - traffic) <= 2.0
+        ]
+        keys = []
+        cells = []
+        for w in itertools.product(*axes):
             for lv in near:
                 k = (seg.structural, w, lv, failures)
                 if k in self._cache:
                     continue
-                feats = dict(base)
-                feats.update(zip(n.temporal, w))
-                if n.traffic:
-                    feats[n.traffic] = lv
+                old = self._old.pop(k, None)
+                if old is not None:
+                    self._store(k, old)
+                    continue
                 keys.append(k)
-                rows.append([feats[name] for name in self._order])
-        if not rows:
+                cells.append((w, lv))
+        if not keys:
             return
-        self.calls += 1
-        # one fixed batch shape: onnxruntime re-plans its memory for every new input shape,
-        # which made the first call at each new size take milliseconds
-        count = len(rows)
-        block = self.BLOCK
-        while block < count:
-            block *= 2
-        rows.extend([rows[-1]] * (block - count))
-        perf, col, _ = self._batch(np.asarray(rows, dtype=np.float64))  # type: ignore[misc]
+        W = np.asarray([c[0] for c in cells], dtype=np.float64).reshape(len(cells), -1)
+        T = np.asarray([c[1] for c in cells], dtype=np.float64)
+        X = self.rows(seg.structural, [float(f) for f in failures], W, T)
+        perf, col = self.predict(X)
+        pl, cl = perf.tolist(), col.tolist()
         for i, k in enumerate(keys):
-            self._cache[k] = tuple(
-                (float(perf[i, j]), float(col[i, j])) for j in range(perf.shape[1])
-            )
+            self._store(k, tuple(zip(pl[i], cl[i])))
 
     @property
     def table(self) -> dict[Hashable, tuple[tuple[float, float], ...]]:
+        """The current generation of the table (the hot path reads it directly)."""
         return self._cache
 
     @property
@@ -154,8 +302,7 @@ class ScoreFn:
         return self._names
 
     def snap(self, temporal: Sequence[float]) -> tuple[float, ...]:
-        g = self._grid
-        return tuple(float(round(v / g) * g) for v in temporal)
+        return self._space.snap(temporal)
 
     def lookup(
         self, seg: Segment, temporal: tuple[float, ...], traffic: float, failures: tuple[int, ...]
@@ -163,6 +310,10 @@ class ScoreFn:
         key = (seg.structural, temporal, traffic, failures)
         hit = self._cache.get(key)
         if hit is not None:
+            return hit
+        hit = self._old.pop(key, None)
+        if hit is not None:
+            self._store(key, hit)
             return hit
         if self._batch is not None:
             self._fill_block(seg, temporal, traffic, failures)
@@ -178,50 +329,65 @@ class ScoreFn:
         self.calls += 1
         scores = self._surrogate.score(feats)  # type: ignore[attr-defined]
         out = tuple((float(s.performance), float(s.collision)) for s in scores)
-        self._cache[key] = out
+        self._store(key, out)
         return out
 
+    def score_rows(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(performance, collision) [N, K] for rows X [N, F] in the surrogate's order: one
+        batched call, or one ``score()`` per row for a surrogate without batches."""
+        if self._batch is not None:
+            return self.predict(X)
+        n = self._names
+        order = (*n.structural, *n.temporal, *((n.traffic,) if n.traffic else ()), *n.failure)
+        perf, col = [], []
+        for row in X.tolist():
+            self.calls += 1
+            sc = self._surrogate.score(dict(zip(order, row)))  # type: ignore[attr-defined]
+            perf.append([float(s.performance) for s in sc])
+            col.append([float(s.collision) for s in sc])
+        return np.asarray(perf, dtype=np.float64), np.asarray(col, dtype=np.float64)
 
-class _Uniforms:
-    """Uniform(0, 1) numbers drawn from a Generator in blocks (deterministic per seed).
+    def feature_rows(
+        self,
+        structural: Sequence[float],
+        failures: Sequence[float],
+        temporal: np.ndarray,
+        traffic: np.ndarray,
+    ) -> np.ndarray:
+        """Rows for :meth:`score_rows`: the surrogate's order, or the planner's own order
+        (structural, temporal, traffic, failure) for a surrogate without a schema."""
+        if self._batch is not None:
+            return self.rows(structural, failures, temporal, traffic)
+        cols = [np.full(temporal.shape[0], float(v)) for v in structural]
+        cols += [temporal[:, j] for j in range(temporal.shape[1])]
+        if self._names.traffic:
+            cols.append(np.asarray(traffic, dtype=np.float64))
+        cols += [np.full(temporal.shape[0], float(v)) for v in failures]
+        return np.column_stack(cols) if cols else np.empty((temporal.shape[0], 0))
 
-    ``take(n)`` returns the buffer and an index with at least ``n`` numbers left.
-    """
 
-    __slots__ = ("_rng", "buf", "i")
+def _batch_fn(
+    surrogate: object,
+) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+    """The surrogate's batched scores without the in-domain flags the planner discards."""
+    lean = getattr(surrogate, "predict_scores", None)
+    if lean is not None:
+        return lean  # type: ignore[no-any-return]
+    full = getattr(surrogate, "predict", None)
+    if full is None:
+        return None
 
-    BLOCK = 8192
+    def scores(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        perf, col, _ = full(X)
+        return perf, col
 
-    def __init__(self) -> None:
-        self._rng: np.random.Generator | None = None
-        self.buf: list[float] = []
-        self.i = 0
-
-    @property
-    def rng(self) -> np.random.Generator:
-        if self._rng is None:
-            raise RuntimeError("no generator bound")
-        return self._rng
-
-    def bind(self, rng: np.random.Generator) -> None:
-        if rng is not self._rng:
-            self._rng = rng
-            self.buf = []
-            self.i = 0
-
-    def take(self, n: int) -> tuple[list[float], int]:
-        i = self.i
-        if i + n > len(self.buf):
-            if self._rng is None:
-                raise RuntimeError("no generator bound")
-            self.buf = self._rng.random(self.BLOCK).tolist()
-            i = 0
-        self.i = i + n
-        return self.buf, i
+    return scores
 
 
 class DynamicSimplexSMDP:
     """Event-driven SMDP of the paper over a known route ahead (parametric generative models)."""
+
+    RATE_CACHE = 4096  # distinct (weather, scene) alarm rates kept; cleared when full
 
     def __init__(
         self,
@@ -234,6 +400,7 @@ class DynamicSimplexSMDP:
         tau_q_s: float = 20.0,
         horizon: int = 3,
         alarm_component: int = 0,
+        space: TemporalSpace | None = None,
     ) -> None:
         self.route = tuple(route)
         self.scores = scores
@@ -250,29 +417,38 @@ class DynamicSimplexSMDP:
         # GenerativeModels implementation is called through its protocol methods
         self._fast = isinstance(generative, ParametricGenerativeModels)
         self._rates: dict[tuple[tuple[float, ...], tuple[float, ...]], float] = {}
-        self._cache = scores.table
         g = (
             generative
             if isinstance(generative, ParametricGenerativeModels)
             else (ParametricGenerativeModels())
         )
+        self.params = g
+        names = scores.names
+        if space is None:
+            space = (
+                TemporalSpace.build(names.temporal, g, scores.schema, names.traffic)
+                if self._fast
+                else scores.space
+            )
+        self.space = space
         self._inv_shape = 1.0 / g.weibull_shape
-        n_t = len(scores.names.temporal)
-        self._w_lo = tuple(g.weather_low[i] if i < len(g.weather_low) else 0.0 for i in range(n_t))
-        self._w_hi = tuple(
-            g.weather_high[i] if i < len(g.weather_high) else 100.0 for i in range(n_t)
-        )
-        self._w_mv = tuple(
-            (g.weather_moves[i] if i < len(g.weather_moves) else 1) * g.weather_step_size
-            for i in range(n_t)
-        )
+        n_t = len(names.temporal)
+        # the weather walk on the lattice: value = low + k * step, k clipped to its levels
+        self._w_lo = space.low
+        self._w_step = space.step
+        self._w_top = tuple(lv - 1 for lv in space.levels)
+        self._w_mv = space.moves
+        self._moving = tuple(j for j in space.moving if j < n_t)
+        self._t_lo, self._t_hi = space.traffic_low, space.traffic_high
         self._pg = g
-        self._moving = tuple(i for i in range(n_t) if self._w_mv[i])
-        self._draws = 4 + n_t  # uniforms one transition may use
-        self._n_fail = len(scores.names.failure)
-        self._wb_scale = [0.0] + [
+        self.draws = 4 + n_t  # uniforms one transition uses
+        self._draws = self.draws
+        self.n_fail = len(names.failure)
+        self._n_fail = self.n_fail
+        self.wb_scale = [0.0] + [
             g.weibull_scale_s * n ** (-self._inv_shape) for n in range(1, self._n_fail + 1)
         ]
+        self._wb_scale = self.wb_scale
 
     def actions(self, state: PlanState) -> Sequence[int]:
         return self._actions
@@ -286,16 +462,19 @@ class DynamicSimplexSMDP:
         if not self._fast:
             return self.gen.weather_step(temporal, self._u.rng)
         out = list(temporal)
-        lo, hi, mv = self._w_lo, self._w_hi, self._w_mv
+        lo, st, top, mv = self._w_lo, self._w_step, self._w_top, self._w_mv
         for j in self._moving:
-            v = out[j] + (int(buf[i + j] * 3.0) - 1) * mv[j]
-            out[j] = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+            # recomputed from the lattice index: exact values, one per cell
+            k = round((out[j] - lo[j]) / st) + (int(buf[i + j] * 3.0) - 1) * mv[j]
+            out[j] = lo[j] + (0 if k < 0 else (top[j] if k > top[j] else k)) * st
         return tuple(out)
 
     def _rate(self, temporal: tuple[float, ...], structural: tuple[float, ...]) -> float:
         key = (temporal, structural)
         r = self._rates.get(key)
         if r is None:
+            if len(self._rates) >= self.RATE_CACHE:
+                self._rates.clear()
             r = self._rates[key] = self._pg.alarm_rate(temporal, structural)
         return r
 
@@ -309,7 +488,7 @@ class DynamicSimplexSMDP:
             fails_eff = (*fails[:j], 1, *fails[j + 1 :])
         else:
             fails_eff = fails
-        hit = self._cache.get((seg.structural, s.temporal, s.traffic, fails_eff))
+        hit = self.scores._cache.get((seg.structural, s.temporal, s.traffic, fails_eff))
         if hit is None:
             hit = self.scores.lookup(seg, s.temporal, s.traffic, fails_eff)
         perf, col = hit[a]
@@ -374,12 +553,11 @@ class DynamicSimplexSMDP:
         elif remaining < 0.0:
             remaining = 0.0
         if self._fast:
-            pg = self._pg
             traffic = s.traffic + (int(buf[i + 3] * 3.0) - 1)
-            if traffic < pg.traffic_low:
-                traffic = pg.traffic_low
-            elif traffic > pg.traffic_high:
-                traffic = pg.traffic_high
+            if traffic < self._t_lo:
+                traffic = self._t_lo
+            elif traffic > self._t_hi:
+                traffic = self._t_hi
         else:
             traffic = gen.traffic_step(s.traffic, self._u.rng)
         nxt = _new_state(

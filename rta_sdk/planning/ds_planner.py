@@ -4,6 +4,13 @@ Time-sliced (docs/planner.md): :meth:`reset` at each decision event preempts the
 search and re-roots the tree (reusing the subtree when the new root is in it);
 :meth:`think` continues the search for a slice of milliseconds. A decision is done once
 ``planning.max_iterations`` iterations or ``planning.budget_ms`` of compute are spent.
+
+The search runs in the compiled kernel (:mod:`rta_sdk.planning.kernel`) where numba is
+installed (``planning.kernel = "auto"``), else in the interpreted reference
+(:mod:`rta_sdk.planning.mcts`); both make the same decisions for the same seed. The kernel
+is compiled (or loaded from numba's cache) and warmed up here, when the planner is built,
+never inside a step. :attr:`DynamicSimplexPlanner.kernel` names the one in use and every
+:class:`~rta_sdk.types.PlannerAdvice` carries it.
 """
 
 from __future__ import annotations
@@ -12,12 +19,15 @@ from collections.abc import Sequence
 
 from ..clock import SYSTEM_CLOCK, Clock
 from ..config import RtaConfig
+from ..errors import ConfigError, MissingExtraError, PlannerError
 from ..schema import FeatureSchema
 from ..surrogate import Surrogate
 from ..types import PlannerAdvice, State, Verdict
 from .ds_model import DynamicSimplexSMDP, FeatureNames, PlanState, ScoreFn, Segment
 from .generative import ParametricGenerativeModels
+from .kernel import Kernel, KernelScoreTable, KernelSearch, load_kernel
 from .mcts import MCTS
+from .space import TemporalSpace
 
 
 def speeds_for_performance(config: RtaConfig, surrogate: object) -> tuple[float, ...]:
@@ -41,25 +51,86 @@ class DynamicSimplexPlanner:
         *,
         generative: ParametricGenerativeModels | None = None,
         clock: Clock = SYSTEM_CLOCK,
+        kernel: Kernel | None = None,
     ) -> None:
+        """``kernel`` overrides ``planning.kernel`` with a given kernel object (tests)."""
         self.config = config
         self.schema = schema
         self.clock = clock
-        names = FeatureNames(schema.structural, schema.temporal, schema.traffic, schema.failure)
-        self.scores = ScoreFn(surrogate, names)
+        p = config.planning
         self.generative = generative or ParametricGenerativeModels()
+        self.space = TemporalSpace.build(schema.temporal, self.generative, schema, schema.traffic)
+        names = FeatureNames(schema.structural, schema.temporal, schema.traffic, schema.failure)
+        self.scores = ScoreFn(surrogate, names, space=self.space, max_cells=p.max_score_cells)
         self._route = tuple(
             Segment(tuple(float(seg.features.get(n, 0.0)) for n in schema.structural), seg.length_m)
             for seg in config.route
         )
         self._vmax = speeds_for_performance(config, surrogate)
-        self._mcts: MCTS[PlanState, int] | None = None
+        self._mcts: MCTS[PlanState, int] | KernelSearch[PlanState] | None = None
         self._ahead: tuple[Segment, ...] = ()
         self._iterations = 0
         self._spent_ms = 0.0
         self._t0: float | None = None
         self.reused = 0
+        self._table: KernelScoreTable | None = None
+        self._kernel: Kernel | None = None
+        self.kernel, self.kernel_note = "python", ""
+        self._choose_kernel(kernel)
+        self.scores.warm()
 
+    # -- the kernel -------------------------------------------------------------------------
+    def _choose_kernel(self, given: Kernel | None) -> None:
+        """Pick and warm up the search implementation (never inside a step)."""
+        choice = self.config.planning.kernel
+        if given is None and choice == "python":
+            self.kernel_note = "planning.kernel = 'python'"
+            return
+        try:
+            kern = given if given is not None else load_kernel()
+            self._table = self._build_table(kern)
+        except (MissingExtraError, PlannerError, ConfigError) as exc:
+            if given is not None or choice == "numba":
+                raise
+            # auto: the interpreted search, and why
+            self.kernel_note = f"interpreted search: {exc}"
+            return
+        self._kernel = kern
+        self.kernel = kern.name
+        info = kern.info
+        self.kernel_note = (
+            f"{info.name} kernel, {info.cache} in {info.warmup_s:.2f} s"
+            + (f" ({info.note})" if info.note else "")
+        )
+
+    def _build_table(self, kern: Kernel) -> KernelScoreTable:
+        p = self.config.planning
+        first = Segment(tuple(0.0 for _ in self.schema.structural), p.default_segment_m)
+        probe = self._model(self._route[: p.horizon_scenes] or (first,))
+        table = KernelScoreTable(
+            kern,
+            probe,
+            max_cells=p.max_score_cells,
+            fill_weather_steps=p.fill_weather_steps,
+            max_fill_rows=p.max_fill_rows,
+        )
+        table.warm()
+        return table
+
+    def _model(self, ahead: Sequence[Segment]) -> DynamicSimplexSMDP:
+        p = self.config.planning
+        return DynamicSimplexSMDP(
+            ahead,
+            self.scores,
+            self.generative,
+            self.config.reward,
+            self._vmax,
+            tau_q_s=p.tau_q_s,
+            horizon=p.horizon_scenes,
+            space=self.space,
+        )
+
+    # -- the planner protocol ---------------------------------------------------------------
     def _route_ahead(self, root: State) -> tuple[Segment, ...]:
         h = self.config.planning.horizon_scenes
         if self._route and root.segment < len(self._route):
@@ -94,35 +165,55 @@ class DynamicSimplexPlanner:
             t_q=self._t_q(root.t_s),
         )
         if self._mcts is None or ahead != self._ahead:
-            model = DynamicSimplexSMDP(
-                ahead,
-                self.scores,
-                self.generative,
-                self.config.reward,
-                self._vmax,
-                tau_q_s=p.tau_q_s,
-                horizon=p.horizon_scenes,
-            )
-            self._mcts = MCTS(
-                model,
-                c_uct=p.c_uct,
-                gamma=p.gamma,
-                max_depth=p.max_depth,
-                seed=p.seed,
-                clock=self.clock,
-                time_discount_tau_s=p.time_discount_tau_s,
-                key=model.key,
-            )
+            model = self._model(ahead)
+            if self._kernel is not None and isinstance(self._mcts, KernelSearch):
+                self._mcts.retarget(model, p.seed)  # the arena and table stay
+            elif self._kernel is not None:
+                self._mcts = KernelSearch(
+                    model,
+                    kernel=self._kernel,
+                    table=self._table,
+                    c_uct=p.c_uct,
+                    gamma=p.gamma,
+                    max_depth=p.max_depth,
+                    seed=p.seed,
+                    clock=self.clock,
+                    time_discount_tau_s=p.time_discount_tau_s,
+                    normalise=p.value_normalisation,
+                    max_nodes=p.max_tree_nodes,
+                )
+            else:
+                self._mcts = MCTS(
+                    model,
+                    c_uct=p.c_uct,
+                    gamma=p.gamma,
+                    max_depth=p.max_depth,
+                    seed=p.seed,
+                    clock=self.clock,
+                    time_discount_tau_s=p.time_discount_tau_s,
+                    key=model.key,
+                    normalise=p.value_normalisation,
+                    max_nodes=p.max_tree_nodes,
+                )
             self._ahead = ahead
         if self._mcts.set_root(ps, tuple(candidates)):
             self.reused += 1
         self._iterations = 0
         self._spent_ms = 0.0
 
+    @property
+    def tree_size(self) -> int:
+        return 0 if self._mcts is None else self._mcts.tree_size
+
+    @property
+    def score_cells(self) -> int:
+        """Cells in the score table in use."""
+        return len(self._table) if self._table is not None else len(self.scores)
+
     def think(self, budget_ms: float) -> PlannerAdvice:
         p = self.config.planning
         if self._mcts is None:
-            return PlannerAdvice(None, True, stopped="no root")
+            return PlannerAdvice(None, True, stopped="no root", kernel=self.kernel)
         left_it = p.max_iterations - self._iterations
         left_ms = p.budget_ms - self._spent_ms
         res = self._mcts.run(
@@ -144,4 +235,5 @@ class DynamicSimplexPlanner:
             stopped=stopped,
             q_values=tuple(round(q, 6) for q in res.q_values),
             visits=res.visits,
+            kernel=self.kernel,
         )

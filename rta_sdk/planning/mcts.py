@@ -10,6 +10,16 @@ simulation continues from the freshly sampled state, not from a stored represent
 Discount: gamma per decision step (default), or gamma**(duration_s / tau) when
 ``time_discount_tau_s`` is set.
 
+Exploration scaled to the returns (``normalise="minmax"``, the default): the UCB score of
+an action is ``(Q - Q_min) / (Q_max - Q_min) + c * sqrt(ln N / n)``, where Q_min and Q_max are
+the smallest and largest action values the tree has backed up so far (MuZero's
+normalisation). ``c_uct`` then means the same for any reward scale or offset: multiplying
+every reward by 100 leaves the search unchanged. ``normalise="none"`` is plain UCT on the raw
+values (``c_uct = sqrt(2)`` there assumes returns in [0, 1]).
+
+Bounded memory: at most ``max_nodes`` nodes below the root; at the limit an iteration still
+simulates and backs up, it only stops growing the tree.
+
 Anytime: the budget in milliseconds is turned into a deadline once; the deadline and the
 cancel flag are checked before every iteration, and the best answer so far is returned
 with the iteration count, elapsed time and why the search stopped.
@@ -67,7 +77,7 @@ class SearchResult(Generic[A]):
 
 
 class _Node:
-    __slots__ = ("actions", "children", "n", "n_a", "q_a")
+    __slots__ = ("actions", "children", "n", "n_a", "q_a", "size")
 
     def __init__(self, actions: Sequence[object]) -> None:
         self.actions = tuple(actions)
@@ -75,7 +85,11 @@ class _Node:
         self.n = 0
         self.n_a = [0] * k
         self.q_a = [0.0] * k
+        self.size = 1  # nodes in this subtree
         self.children: dict[tuple[int, Hashable], _Node] = {}
+
+
+NORMALISATIONS = ("minmax", "none")
 
 
 RolloutPolicy = Callable[[S, Sequence[A], np.random.Generator], A]
@@ -96,7 +110,13 @@ class MCTS(Generic[S, A]):
         rollout: RolloutPolicy[S, A] | None = None,
         time_discount_tau_s: float | None = None,
         key: Callable[[S], Hashable] | None = None,
+        normalise: str = "minmax",
+        max_nodes: int = 1_000_000,
     ) -> None:
+        if normalise not in NORMALISATIONS:
+            raise ConfigError(f"normalise: {normalise!r} is not one of {list(NORMALISATIONS)}")
+        if max_nodes < 1:
+            raise ConfigError(f"max_nodes: must be >= 1, got {max_nodes}")
         if c_uct < 0:
             raise ConfigError("c_uct: must be >= 0")
         if not 0 < gamma <= 1:
@@ -116,6 +136,15 @@ class MCTS(Generic[S, A]):
         self._key: Callable[[S], Hashable] = key if key is not None else (lambda s: s)
         self._root: _Node | None = None
         self._root_state: S | None = None
+        self.normalise = normalise
+        self.max_nodes = int(max_nodes)
+        self._qmin = math.inf
+        self._qmax = -math.inf
+
+    @property
+    def tree_size(self) -> int:
+        """Nodes in the tree below (and including) the root."""
+        return 0 if self._root is None else self._root.size
 
     # -- time-sliced interface ------------------------------------------------------------
     def set_root(self, state: S, actions: Sequence[A] | None = None) -> bool:
@@ -134,7 +163,11 @@ class MCTS(Generic[S, A]):
                 # the same key can follow several actions: keep the most-visited subtree
                 if ck == k and child.actions == acts and (new is None or child.n > new.n):
                     new, reused = child, True
-        self._root = new if new is not None else _Node(acts)
+        if new is None:
+            new = _Node(acts)
+            # a fresh tree: the value range starts again (a reused one keeps its range)
+            self._qmin, self._qmax = math.inf, -math.inf
+        self._root = new
         self._root_state = state
         return reused
 
@@ -241,8 +274,17 @@ class MCTS(Generic[S, A]):
         c = self.c_uct
         q = node.q_a
         best_i, best_v = 0, -math.inf
+        if self.normalise == "none":
+            for i, ni in enumerate(n_a):
+                v = q[i] + c * math.sqrt(log_n / ni)
+                if v > best_v:
+                    best_i, best_v = i, v
+            return best_i
+        lo = self._qmin
+        span = self._qmax - lo
         for i, ni in enumerate(n_a):
-            v = q[i] + c * math.sqrt(log_n / ni)
+            # Q normalised to [0, 1] by the tree's value range (0 while all values agree)
+            v = ((q[i] - lo) / span if span > 0 else 0.0) + c * math.sqrt(log_n / ni)
             if v > best_v:
                 best_i, best_v = i, v
         return best_i
@@ -253,6 +295,7 @@ class MCTS(Generic[S, A]):
         node, state = root, root_state
         tail = 0.0
         depth = 0
+        grown = False
         while depth < self.max_depth:
             i = self._select(node)
             tr = model.step(state, node.actions[i], rng)  # type: ignore[arg-type]
@@ -264,13 +307,16 @@ class MCTS(Generic[S, A]):
             ck = (i, key(state))
             child = node.children.get(ck)
             if child is None:
-                child = _Node(model.actions(state))
-                node.children[ck] = child
                 tail = self._rollout_value(state, depth)
-                path.append((child, -1, 0.0, 1.0))
+                if root.size < self.max_nodes:
+                    child = _Node(model.actions(state))
+                    node.children[ck] = child
+                    path.append((child, -1, 0.0, 1.0))
+                    grown = True
                 break
             node = child
         g = tail
+        lo, hi = self._qmin, self._qmax
         for nd, i, r, disc in reversed(path):
             if i < 0:
                 nd.n += 1
@@ -278,7 +324,15 @@ class MCTS(Generic[S, A]):
             g = r + disc * g
             nd.n += 1
             nd.n_a[i] += 1
-            nd.q_a[i] += (g - nd.q_a[i]) / nd.n_a[i]
+            q = nd.q_a[i] + (g - nd.q_a[i]) / nd.n_a[i]
+            nd.q_a[i] = q
+            if q < lo:
+                lo = q
+            if q > hi:
+                hi = q
+            if grown:
+                nd.size += 1
+        self._qmin, self._qmax = lo, hi
 
     def _rollout_value(self, state: S, depth: int) -> float:
         model, rng = self.model, self.rng

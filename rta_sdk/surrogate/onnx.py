@@ -173,6 +173,26 @@ class OnnxSurrogate:
         col = np.clip(np.hstack(res[k:]).astype(np.float64), 0.0, 1.0)
         return speed, col, self.in_domain(X)
 
+    def predict_scores(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched performance and collision [N, K] without the in-domain flags.
+
+        For the planner's score table, which discards them: the label-set check of
+        :meth:`in_domain` is a Python loop over the rows and cost more than the inference.
+        The same shape and finiteness checks as :meth:`predict`.
+        """
+        X = np.asarray(X)
+        if X.ndim != 2 or X.shape[1] != len(self._names):
+            raise ModelInputError(f"expected shape [N, {len(self._names)}], got {list(X.shape)}")
+        if not np.isfinite(X).all():
+            bad = sorted({self._names[j] for j in np.where(~np.isfinite(X))[1]})
+            raise ModelInputError(f"non-finite input in {bad}")
+        res = self._session.run(self._outs, {self._in: X.astype(np.float32, copy=False)})
+        k = self._k
+        speed = np.clip(np.hstack(res[:k]).astype(np.float64), 0.0, 1.0)
+        speed *= self._perf_factor
+        col = np.clip(np.hstack(res[k:]).astype(np.float64), 0.0, 1.0)
+        return speed, col
+
     def score(self, features: Mapping[str, float]) -> tuple[Scores, ...]:
         """One state (the forward path): a lean single-row version of :meth:`predict`."""
         try:
