@@ -268,10 +268,13 @@ def test_new_event_preempts_and_reuses_subtree() -> None:
         planner_cfg(max_iterations=2000), SCH, TableSurrogate.example(), clock=FakeClock()
     )
     p.reset(state(), (0, 1))
-    p.think(1e3)
-    # the same scene, same weather: the new root's key is in the tree
+    first = p.think(1e3)
+    # a decision event's root carries the event kind "start", which no child of the old
+    # root has (children are keyed by the event that made them): the planner starts a
+    # fresh tree at every decision event (docs/planner.md)
     p.reset(state(t=1.0), (0, 1))
-    assert p.reused == 0 or p.reused == 1
+    assert p.reused == 0 and p.tree_size == 1
     adv = p.think(1e3)
-    assert adv.done
+    assert adv.done and adv.iterations == first.iterations == 2000
+    assert sum(adv.visits) == 2000  # nothing carried over
     assert NOMINAL  # helpers import used

@@ -317,7 +317,8 @@ class ScoreFn:
             return hit
         if self._batch is not None:
             self._fill_block(seg, temporal, traffic, failures)
-            hit = self._cache.get(key)
+            # (a generation may have turned over while the block went in)
+            hit = self._cache.get(key) or self._old.get(key)
             if hit is not None:
                 return hit
         n = self._names
