@@ -1,17 +1,23 @@
-"""Planner benchmarks (issue: MCTS reverse-switch planner).
+"""Planner benchmarks: the compiled kernel, the interpreted search and the reference
+Algorithm 1 side by side in one run (issue: planner at native speed).
 
-1. 500 iterations of the DS SMDP with the shipped ONNX surrogate: the SDK's MCTS against a
-   straightforward reference implementation of Algorithm 1, same run, same states.
-2. Time per iteration against horizon length and number of controllers.
-3. Decision quality against budget: agreement with a 20,000-iteration search on sampled
-   states for budgets of 1, 2, 5, 10, 20, 50 ms; budget overrun p50/p99.
+1. 500 iterations of the DS SMDP with the shipped ONNX surrogate, score table warm and
+   cold, for the kernel and the interpreted search (same states, same seeds: the two make
+   identical searches), and the straightforward reference (benchmarks/reference_mcts.py);
+   3 repetitions, medians, ratios.
+2. Time per iteration against horizon and number of controllers (table surrogate).
+3. Decision quality against budget: agreement with a 20,000-iteration search for budgets
+   of 1-50 ms, for both searches; budget overrun p50/p99 beside a bare busy loop's in the
+   same run (what the machine alone does to a deadline).
+4. The score table against direct inference.
 
-    python benchmarks/bench_planner.py [--states 200] [--quick]
+    python benchmarks/bench_planner.py [--states 100] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -25,6 +31,7 @@ from rta_sdk import av_schema
 from rta_sdk.config import RewardConfig
 from rta_sdk.planning.ds_model import DynamicSimplexSMDP, FeatureNames, PlanState, ScoreFn, Segment
 from rta_sdk.planning.generative import load_generative
+from rta_sdk.planning.kernel import KernelScoreTable, KernelSearch, load_kernel
 from rta_sdk.planning.mcts import MCTS
 from rta_sdk.surrogate.onnx import OnnxSurrogate
 from rta_sdk.surrogate.table import TableSurrogate
@@ -65,107 +72,165 @@ def sample_states(n: int, seed: int = 0) -> list[PlanState]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--states", type=int, default=200)
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args()
-    sur = OnnxSurrogate.load()
-    gen = load_generative()
+def progress(it, **kw):
+    try:
+        from tqdm import tqdm
+
+        return tqdm(it, leave=False, file=sys.stderr, **kw)
+    except ImportError:
+        return it
+
+
+def med(x) -> float:
+    return float(np.median(x))
+
+
+def section_500(sur, gen, states, reps: int, n_ref: int) -> None:
     vmax = (sur.speed_scale_mps,) * 2
-    states = sample_states(args.states)
-    print(f"# planner benchmarks, {machine()}\n")
+    kern = load_kernel()
+    rows: dict[str, list[float]] = {k: [] for k in ("kw", "kc", "pw", "pc", "ref")}
+    agree = 0
+    total = 0
+    for rep in progress(range(reps), desc="500 iterations"):
+        per: dict[str, list[float]] = {k: [] for k in rows}
+        for i, s in enumerate(states):
+            seed = 100 * rep + i
+            # cold: an empty table (filled by batched inference); warm: the table holds this
+            # region already (the next decision on the same route), another seed
+            m = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), gen, RewardConfig(), vmax)
+            table = KernelScoreTable(kern, m)
+            table.warm()
+            ks = KernelSearch(m, kernel=kern, table=table, seed=seed)
+            t0 = time.perf_counter()
+            a = ks.search(s, max_iterations=500, actions=(0, 1))
+            per["kc"].append(time.perf_counter() - t0)
+            ks.reseed(seed + 1000)
+            t0 = time.perf_counter()
+            ks.search(s, max_iterations=500, actions=(0, 1))
+            per["kw"].append(time.perf_counter() - t0)
+            mp = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), gen, RewardConfig(), vmax)
+            mp.scores.warm()
+            t0 = time.perf_counter()
+            b = MCTS(mp, seed=seed, key=mp.key).search(s, max_iterations=500, actions=(0, 1))
+            per["pc"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            MCTS(mp, seed=seed + 1000, key=mp.key).search(s, max_iterations=500, actions=(0, 1))
+            per["pw"].append(time.perf_counter() - t0)
+            agree += a.action == b.action and a.visits == b.visits
+            total += 1
+            if i < n_ref:
+                mr = DynamicSimplexSMDP(
+                    route(), UncachedScores(sur, NAMES), ProtocolGen(gen), RewardConfig(), vmax
+                )
+                t0 = time.perf_counter()
+                ReferenceMCTS(mr, seed=seed).search(s, 500)
+                per["ref"].append(time.perf_counter() - t0)
+        for k in rows:
+            rows[k].append(med(per[k]) * 1e3)
+    print(f"## 500 iterations, DS SMDP, shipped ONNX surrogate ({len(states)} states, "
+          f"{reps} repetitions; reference on {n_ref} states)\n")
+    print("| implementation | median ms (per repetition) | median |\n|---|---|---|")
+    names = {
+        "kw": "kernel (numba), score table warm",
+        "kc": "kernel (numba), score table cold",
+        "pw": "interpreted MCTS, score table warm",
+        "pc": "interpreted MCTS, score table cold",
+        "ref": "reference Algorithm 1 (recursive, inference per node)",
+    }
+    for k, label in names.items():
+        v = rows[k]
+        print(f"| {label} | {' / '.join(f'{x:.2f}' for x in v)} | {med(v):.2f} |")
+    kw, kc, pw, pc, ref = (med(rows[k]) for k in ("kw", "kc", "pw", "pc", "ref"))
+    print(
+        f"\nkernel vs interpreted: {pw / kw:.1f}x warm, {pc / kc:.1f}x cold; kernel vs "
+        f"reference: {ref / kw:.0f}x warm, {ref / kc:.0f}x cold. Identical searches (same "
+        f"action and visits) in {agree}/{total} state-seed pairs.\n"
+    )
 
-    # 1. 500 iterations: SDK vs reference, same states
-    reps = 10 if args.quick else 30
-    sdk_ms, warm_ms, ref_ms = [], [], []
-    scores = ScoreFn(sur, NAMES)
-    for i in range(reps):
-        s = states[i % len(states)]
-        cold = ScoreFn(sur, NAMES)  # empty table: every new weather/traffic cell is inferred
-        m = DynamicSimplexSMDP(route(), cold, gen, RewardConfig(), vmax)
-        t0 = time.perf_counter()
-        MCTS(m, seed=i, key=m.key).search(s, max_iterations=500, actions=(0, 1))
-        sdk_ms.append((time.perf_counter() - t0) * 1e3)
-        # warm: the table already holds this region (the next decision on the same route)
-        t0 = time.perf_counter()
-        MCTS(m, seed=i + 1000, key=m.key).search(s, max_iterations=500, actions=(0, 1))
-        warm_ms.append((time.perf_counter() - t0) * 1e3)
-        mr = DynamicSimplexSMDP(
-            route(), UncachedScores(sur, NAMES), ProtocolGen(gen), RewardConfig(), vmax
-        )
-        t0 = time.perf_counter()
-        ReferenceMCTS(mr, seed=i).search(s, 500)
-        ref_ms.append((time.perf_counter() - t0) * 1e3)
-    a, b = float(np.median(sdk_ms)), float(np.median(ref_ms))
-    w = float(np.median(warm_ms))
-    print(f"## 500 iterations, DS SMDP, shipped ONNX surrogate (median of {reps} states)\n")
-    print("| implementation | median ms | p90 ms |\n|---|---|---|")
-    print(
-        f"| rta_sdk MCTS, score table warm (same region as the last decision) | {w:.2f} | {np.percentile(warm_ms, 90):.2f} |"
-    )
-    print(
-        f"| rta_sdk MCTS, score table cold (filled by batched inference) | {a:.2f} | {np.percentile(sdk_ms, 90):.2f} |"
-    )
-    print(
-        f"| reference Algorithm 1 (recursive, inference per node) | {b:.2f} | {np.percentile(ref_ms, 90):.2f} |"
-    )
-    print(
-        f"\nspeed-up over the reference: {b / w:.1f}x warm, {b / a:.1f}x cold "
-        "(paper: 0.94 s for 500 iterations on a Threadripper)\n"
-    )
 
-    # 2. per-iteration time against horizon and number of controllers
-    print(
-        "## time per iteration [us] against horizon (scenes) and controllers K (table surrogate)\n"
-    )
-    print("| horizon | K=2 | K=3 | K=4 |\n|---|---|---|---|")
+def section_per_iteration(gen, states) -> None:
+    kern = load_kernel()
+    print("## time per iteration [us] against horizon (scenes) and controllers K "
+          "(table surrogate, warm)\n")
+    print("| horizon | K=2 kernel | K=2 interp. | K=3 kernel | K=3 interp. | K=4 kernel | "
+          "K=4 interp. |\n|---|---|---|---|---|---|---|")
     for h in (1, 2, 3, 5):
         cells = []
         for k in (2, 3, 4):
-            tab = ScoreFn(TableSurrogate.example(k), NAMES)
             m = DynamicSimplexSMDP(
-                route(h), tab, gen, RewardConfig(), tuple(8.0 - i for i in range(k)), horizon=h
+                route(h), ScoreFn(TableSurrogate.example(k), NAMES), gen, RewardConfig(),
+                tuple(8.0 - i for i in range(k)), horizon=h,
             )
-            mc = MCTS(m, seed=0, key=m.key, max_depth=64)
             s = states[0]._replace(controller=k - 1)
+            ks = KernelSearch(m, kernel=kern, seed=0, max_depth=64)
+            ks.search(s, max_iterations=2000)
+            ks.reseed(1)
+            t0 = time.perf_counter()
+            ks.search(s, max_iterations=4000)
+            cells.append(f"{(time.perf_counter() - t0) / 4000 * 1e6:.2f}")
+            mc = MCTS(m, seed=0, key=m.key, max_depth=64)
             mc.search(s, max_iterations=200)
             t0 = time.perf_counter()
-            mc.search(s, max_iterations=2000)
-            cells.append(f"{(time.perf_counter() - t0) / 2000 * 1e6:.1f}")
+            mc.search(s, max_iterations=1000)
+            cells.append(f"{(time.perf_counter() - t0) / 1000 * 1e6:.1f}")
         print(f"| {h} | " + " | ".join(cells) + " |")
+    print()
 
-    # 3. decision quality against budget
-    n_q = 40 if args.quick else args.states
-    ref_iters = 5000 if args.quick else 20000
+
+def busy_overrun(budget_ms: float) -> float:
+    """How late a bare loop that only reads the clock notices its deadline [ms]."""
+    t0 = time.monotonic_ns()
+    deadline = t0 + int(budget_ms * 1e6)
+    while True:
+        now = time.monotonic_ns()
+        if now >= deadline:
+            return (now - deadline) / 1e6
+
+
+def section_quality(sur, gen, states, ref_iters: int) -> None:
+    vmax = (sur.speed_scale_mps,) * 2
+    kern = load_kernel()
     budgets = (1, 2, 5, 10, 20, 50)
-    agree = {b: 0 for b in budgets}
-    overrun = {b: [] for b in budgets}
-    iters = {b: [] for b in budgets}
-    for i, s in enumerate(states[:n_q]):
-        m = DynamicSimplexSMDP(route(), scores, gen, RewardConfig(), vmax)
-        best = (
-            MCTS(m, seed=10_000 + i, key=m.key)
-            .search(s, max_iterations=ref_iters, actions=(0, 1))
-            .action
-        )
+    m = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), gen, RewardConfig(), vmax)
+    m.scores.warm()
+    table = KernelScoreTable(kern, m)
+    table.warm()
+    ks = KernelSearch(m, kernel=kern, table=table)
+    res = {(impl, b): ([], [], []) for impl in ("kernel", "interp", "busy") for b in budgets}
+    for i, s in enumerate(progress(states, desc="decision quality")):
+        # the 20,000-iteration answer, once: for one seed both searches are identical
+        ks.reseed(10_000 + i)
+        best = ks.search(s, max_iterations=ref_iters, actions=(0, 1)).action
         for bud in budgets:
-            res = MCTS(m, seed=i, key=m.key).search(s, budget_ms=bud, actions=(0, 1))
-            agree[bud] += res.action == best
-            overrun[bud].append(res.elapsed_ms - bud)
-            iters[bud].append(res.iterations)
-    print(
-        f"\n## decision quality: agreement with a {ref_iters}-iteration search on {n_q} sampled states\n"
-    )
-    print(
-        "| budget ms | agreement | median iterations | overrun p50 ms | overrun p99 ms |\n|---|---|---|---|---|"
-    )
+            ks.reseed(i)
+            r = ks.search(s, budget_ms=bud, actions=(0, 1))
+            acc = res[("kernel", bud)]
+            acc[0].append(r.action == best)
+            acc[1].append(r.elapsed_ms - bud)
+            acc[2].append(r.iterations)
+            r = MCTS(m, seed=i, key=m.key).search(s, budget_ms=bud, actions=(0, 1))
+            acc = res[("interp", bud)]
+            acc[0].append(r.action == best)
+            acc[1].append(r.elapsed_ms - bud)
+            acc[2].append(r.iterations)
+            res[("busy", bud)][1].append(busy_overrun(bud))
+    print(f"## decision quality: agreement with a {ref_iters}-iteration search on "
+          f"{len(states)} sampled states\n")
+    print("| budget ms | kernel agreement | kernel iterations | interp. agreement | interp. "
+          "iterations | overrun p50 / p99 ms kernel | interp. | busy loop | kernel p99 - "
+          "busy p99 |\n|---|---|---|---|---|---|---|---|---|")
     for bud in budgets:
-        o = np.asarray(overrun[bud])
+        k, p, b = res[("kernel", bud)], res[("interp", bud)], res[("busy", bud)]
+        ko, po, bo = (np.asarray(x[1]) for x in (k, p, b))
         print(
-            f"| {bud} | {agree[bud] / n_q:.1%} | {int(np.median(iters[bud]))} | {np.percentile(o, 50):.3f} | {np.percentile(o, 99):.3f} |"
+            f"| {bud} | {np.mean(k[0]):.1%} | {int(np.median(k[2]))} | {np.mean(p[0]):.1%} | "
+            f"{int(np.median(p[2]))} | {np.percentile(ko, 50):.3f} / {np.percentile(ko, 99):.3f}"
+            f" | {np.percentile(po, 50):.3f} / {np.percentile(po, 99):.3f} | "
+            f"{np.percentile(bo, 50):.3f} / {np.percentile(bo, 99):.3f} | "
+            f"{np.percentile(ko, 99) - np.percentile(bo, 99):.3f} |"
         )
-    table_error(sur)
+    print(f"\nscore table: {len(table)} cells after the run, {table.fills} fills "
+          f"({table.fill_rows} rows), {table.evicted} evicted\n")
 
 
 def table_error(sur: OnnxSurrogate, n: int = 2000) -> None:
@@ -188,10 +253,36 @@ def table_error(sur: OnnxSurrogate, n: int = 2000) -> None:
     snapped[:, 4:7] = np.round(snapped[:, 4:7] / 5.0) * 5.0
     tab_p, tab_c, _ = sur.predict(snapped)
     dp, dc = np.abs(direct_p - tab_p), np.abs(direct_c - tab_c)
-    print(f"\n## score table vs direct inference ({n} random states, weather off the grid)\n")
+    print(f"## score table vs direct inference ({n} random states, weather off the grid)\n")
     print("| quantity | mean abs error | p99 abs error | max abs error |\n|---|---|---|---|")
     print(f"| performance | {dp.mean():.4f} | {np.percentile(dp, 99):.4f} | {dp.max():.4f} |")
     print(f"| collision | {dc.mean():.5f} | {np.percentile(dc, 99):.5f} | {dc.max():.5f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--states", type=int, default=100)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    import numba
+
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    kern = load_kernel()
+    sur = OnnxSurrogate.load()
+    gen = load_generative()
+    print(f"# planner benchmarks, {machine()}, numba {numba.__version__}\n")
+    print(f"loadavg at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; kernel: "
+          f"{kern.info.cache} in {kern.info.warmup_s:.2f} s ({time.perf_counter() - t0:.2f} s "
+          f"with numba's import)\n")
+    n = 10 if args.quick else min(args.states, 30)
+    section_500(sur, gen, sample_states(n), reps=3, n_ref=3 if args.quick else 10)
+    section_per_iteration(gen, sample_states(1))
+    section_quality(sur, gen, sample_states(30 if args.quick else args.states),
+                    5000 if args.quick else 20000)
+    table_error(sur)
+    load1 = os.getloadavg()
+    print(f"\nloadavg at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
 
 
 if __name__ == "__main__":

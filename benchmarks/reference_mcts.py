@@ -20,7 +20,7 @@ class UncachedScores(ScoreFn):
     """Direct inference on every lookup (what the published algorithm does)."""
 
     def lookup(self, seg, temporal, traffic, failures):  # type: ignore[override]
-        self.table.clear()
+        self.clear()
         return super().lookup(seg, temporal, traffic, failures)
 
 

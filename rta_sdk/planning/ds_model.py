@@ -186,6 +186,11 @@ class ScoreFn:
     def __len__(self) -> int:
         return len(self._cache) + len(self._old)
 
+    def clear(self) -> None:
+        """Drop every cell."""
+        self._cache.clear()
+        self._old.clear()
+
     def rows(
         self,
         structural: Sequence[float],

@@ -718,6 +718,13 @@ class KernelSearch(Generic[S]):
         self.tf = np.zeros((1, 1), dtype=np.float64)
         self.tst = _EMPTY_I1.copy()
 
+    def reseed(self, seed: int) -> None:
+        """A new random stream from ``seed`` (what a new search with that seed would draw);
+        the next :meth:`search` starts a fresh tree in the same arena."""
+        self.rng = np.random.default_rng(seed)
+        self.ust[:] = 0
+        self.ust[1] = self.ubuf.shape[1]
+
     def retarget(self, model: DynamicSimplexSMDP, seed: int) -> None:
         """Search ``model`` (the route ahead changed) with this arena and score table: a
         fresh tree and random stream from ``seed``, as a new search would have, without
@@ -740,9 +747,7 @@ class KernelSearch(Generic[S]):
         self.ip[kn.IP_H] = model.horizon
         self.seg_len = np.asarray([s.length_m for s in model.route], dtype=np.float64)
         self.seg_reg = np.zeros(len(model.route), dtype=np.int64)
-        self.rng = np.random.default_rng(seed)
-        self.ust[:] = 0
-        self.ust[1] = self.ubuf.shape[1]
+        self.reseed(seed)
         self.st[kn.ST_USED] = 0
         self._root_set = False
         self._block = None
