@@ -148,28 +148,52 @@ def section_500(sur, gen, states, reps: int, n_ref: int) -> None:
     )
 
 
+class Batched:
+    """The table surrogate with a batched predict (one score() per row), so that the
+    kernel fills its table as it does with the ONNX models."""
+
+    def __init__(self, k: int) -> None:
+        self.t = TableSurrogate.example(k)
+        self.schema = SCH
+
+    def predict_scores(self, X):
+        perf, col = [], []
+        for row in X.tolist():
+            sc = self.t.score(dict(zip(SCH.names, row)))
+            perf.append([s.performance for s in sc])
+            col.append([s.collision for s in sc])
+        return np.asarray(perf), np.asarray(col)
+
+    def score(self, features):
+        return self.t.score(features)
+
+
 def section_per_iteration(gen, states) -> None:
     kern = load_kernel()
     print("## time per iteration [us] against horizon (scenes) and controllers K "
-          "(table surrogate, warm)\n")
+          "(table surrogate, warm; * a fill happened in the timed search)\n")
     print("| horizon | K=2 kernel | K=2 interp. | K=3 kernel | K=3 interp. | K=4 kernel | "
           "K=4 interp. |\n|---|---|---|---|---|---|---|")
     for h in (1, 2, 3, 5):
         cells = []
         for k in (2, 3, 4):
             m = DynamicSimplexSMDP(
-                route(h), ScoreFn(TableSurrogate.example(k), NAMES), gen, RewardConfig(),
+                route(h), ScoreFn(Batched(k), NAMES), gen, RewardConfig(),
                 tuple(8.0 - i for i in range(k)), horizon=h,
             )
             s = states[0]._replace(controller=k - 1)
             ks = KernelSearch(m, kernel=kern, seed=0, max_depth=64)
-            ks.search(s, max_iterations=2000)
+            for rep in range(3):  # until the table holds what the search reaches
+                ks.reseed(rep)
+                ks.search(s, max_iterations=4000)
             ks.reseed(1)
+            f0 = ks.fills
             t0 = time.perf_counter()
             ks.search(s, max_iterations=4000)
-            cells.append(f"{(time.perf_counter() - t0) / 4000 * 1e6:.2f}")
+            dt = time.perf_counter() - t0
+            cells.append(f"{dt / 4000 * 1e6:.2f}" + ("*" if ks.fills > f0 else ""))
             mc = MCTS(m, seed=0, key=m.key, max_depth=64)
-            mc.search(s, max_iterations=200)
+            mc.search(s, max_iterations=1000)
             t0 = time.perf_counter()
             mc.search(s, max_iterations=1000)
             cells.append(f"{(time.perf_counter() - t0) / 1000 * 1e6:.1f}")

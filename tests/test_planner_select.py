@@ -18,6 +18,7 @@ from rta_sdk import Arbiter, av_schema
 from rta_sdk.config import config_from_mapping
 from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
 from rta_sdk.planning.kernel import source_kernel
+from rta_sdk.surrogate.onnx import OnnxSurrogate
 from rta_sdk.surrogate.table import TableSurrogate
 from rta_sdk.testing import FakeClock
 from rta_sdk.types import State
@@ -43,11 +44,19 @@ def test_python_kernel_on_request() -> None:
 
 def test_auto_picks_numba_where_installed() -> None:
     pytest.importorskip("numba")
-    p = DynamicSimplexPlanner(cfg(), SCH, TableSurrogate.example(), clock=FakeClock())
+    c = config_from_mapping({"planning": {"max_iterations": 300}})
+    p = DynamicSimplexPlanner(c, SCH, OnnxSurrogate.load(), clock=FakeClock())
     p.reset(state(), (0, 1))
     adv = p.think(1e3)
-    assert p.kernel == "numba" and adv.kernel == "numba"
+    assert p.kernel == "numba" and adv.kernel == "numba" and adv.iterations == 300
     assert p.kernel_note.startswith("numba kernel, ")
+    # a surrogate scoring one row per call: the interpreted search, and why
+    q = DynamicSimplexPlanner(cfg(), SCH, TableSurrogate.example(), clock=FakeClock())
+    assert q.kernel == "python" and "no batched predict" in q.kernel_note
+    # unless the kernel is asked for
+    r = DynamicSimplexPlanner(cfg(kernel="numba"), SCH, TableSurrogate.example())
+    r.reset(state(), (0, 1))
+    assert r.kernel == "numba" and r.think(1e3).kernel == "numba"
 
 
 def test_planners_decide_alike_on_both_kernels() -> None:
@@ -122,10 +131,12 @@ import json
 from rta_sdk import Arbiter, av_schema, MissingExtraError
 from rta_sdk.config import config_from_mapping
 from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
+from rta_sdk.surrogate.onnx import OnnxSurrogate
 from rta_sdk.surrogate.table import TableSurrogate
 from rta_sdk.testing import FakeClock
-c = config_from_mapping({"surrogate": {"kind": "table"}})
-p = DynamicSimplexPlanner(c, av_schema(), TableSurrogate.example(), clock=FakeClock())
+from rta_sdk.surrogate.onnx import OnnxSurrogate
+c = config_from_mapping({})
+p = DynamicSimplexPlanner(c, av_schema(), OnnxSurrogate.load(), clock=FakeClock())
 try:
     DynamicSimplexPlanner(
         config_from_mapping({"surrogate": {"kind": "table"}, "planning": {"kernel": "numba"}}),
@@ -151,7 +162,8 @@ def test_no_compilation_after_warm_up() -> None:
     from rta_sdk.planning.kernel import load_kernel
 
     k = load_kernel()
-    p = DynamicSimplexPlanner(cfg(max_iterations=200), SCH, TableSurrogate.example())
+    p = DynamicSimplexPlanner(cfg(max_iterations=200, kernel="numba"), SCH,
+                              TableSurrogate.example())
     for t in range(3):
         p.reset(state(t=float(t), camera=t % 2), (0, 1))
         p.think(5.0)

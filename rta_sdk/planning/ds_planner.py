@@ -86,6 +86,11 @@ class DynamicSimplexPlanner:
         if given is None and choice == "python":
             self.kernel_note = "planning.kernel = 'python'"
             return
+        if given is None and choice == "auto" and not self.scores.batched:
+            # the kernel's table fills by batched inference; one score() call per row
+            # makes its fills cost more than the compiled search saves
+            self.kernel_note = "interpreted search: the surrogate has no batched predict"
+            return
         try:
             kern = given if given is not None else load_kernel()
             self._table = self._build_table(kern)

@@ -284,6 +284,7 @@ class KernelScoreTable:
     """
 
     MAX_REGIONS = 4096
+    UNBATCHED_ROWS = 16  # rows per fill for a surrogate without batches (score() each)
     BLOCK_PAIRS = 32_768  # (weather cell, traffic level) pairs around a root at most
 
     def __init__(
@@ -347,6 +348,7 @@ class KernelScoreTable:
         self.fills = 0
         self.fill_rows = 0
         self.fill_ns_ema = 0.0
+        self._timings: list[tuple[int, float]] = []  # (rows, ns) of recent fills
         self._pair_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._top = np.asarray([sp.levels[j] - 1 for j in self.moving], dtype=np.int64)
         self._low = np.asarray([sp.low[j] for j in self.moving], dtype=np.float64)
@@ -415,7 +417,8 @@ class KernelScoreTable:
         t0 = time.perf_counter_ns()
         limit = self.max_fill_rows if budget is None else budget
         if not self.scores.batched:
-            limit = min(limit, 1)  # one score() call per row: the first candidate only
+            # one score() call per row: the nearest few candidates only
+            limit = min(limit, self.UNBATCHED_ROWS)
         miss = np.zeros(cand.keys.shape[0], dtype=np.int64)
         if limit <= 0 or self.kernel.tb_missing(self.kr, cand.keys, miss) == 0:
             return 0
@@ -464,19 +467,33 @@ class KernelScoreTable:
         self.fill_rows += n
         dt = float(time.perf_counter_ns() - t0)
         self.fill_ns_ema = dt if self.fills == 1 else 0.8 * self.fill_ns_ema + 0.2 * dt
-        # per row, with the fixed cost of a call spread over at least MIN_ROWS rows
-        per_row = dt / max(n, self.MIN_ROWS)
-        self.ns_per_row = per_row if self.fills == 1 else 0.8 * self.ns_per_row + 0.2 * per_row
+        self._timings.append((n, dt))
+        if len(self._timings) > 32:
+            del self._timings[0]
         return n
 
-    MIN_ROWS = 256
+    MIN_ROWS = 64
+
+    def fill_cost_ns(self) -> tuple[float, float]:
+        """(fixed [ns], per row [ns]) of a fill, fitted to the recent fills; (0, 0) before
+        any."""
+        if not self._timings:
+            return 0.0, 0.0
+        n = np.asarray([t[0] for t in self._timings], dtype=np.float64)
+        dt = np.asarray([t[1] for t in self._timings], dtype=np.float64)
+        if len(n) >= 3 and n.max() > 2 * n.min():
+            b, a = np.polyfit(n, dt, 1)
+            if b > 0:
+                return max(float(a), 0.0), float(b)
+        return 0.0, float(dt.sum() / max(n.sum(), 1.0))  # all cost per row: conservative
 
     def rows_within(self, ns: float) -> int:
-        """Rows a fill can infer in ``ns`` nanoseconds (measured; unbounded before the
-        first fill)."""
-        if self.ns_per_row <= 0:
+        """Rows a fill can infer in ``ns`` nanoseconds, by the measured fill cost (with a
+        margin); unbounded before the first fill."""
+        a, b = self.fill_cost_ns()
+        if b <= 0:
             return self.max_fill_rows
-        return int(ns / self.ns_per_row)
+        return max(int((0.8 * ns - a) / b), 0)
 
     def region(self, structural: tuple[float, ...], static: tuple[float, ...]) -> int:
         """Id of a scene with the fixed temporal values ``static`` (registered on first use).
