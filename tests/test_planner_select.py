@@ -222,3 +222,24 @@ def test_no_writable_cache_compiles_in_memory(tmp_path: Path) -> None:
     got = run_py(_REPORT, env)
     assert got["name"] == "numba" and got["cache"] == "memory"
     assert "no writable numba cache" in got["note"]
+
+
+def test_planning_keys_are_validated() -> None:
+    from rta_sdk import ConfigError
+
+    with pytest.raises(ConfigError) as ei:
+        config_from_mapping({"planning": {"kernel": "fast", "value_normalisation": "bounds"}})
+    msg = str(ei.value)
+    assert "planning.kernel: 'fast' is not allowed; allowed values: ['auto', 'python', " in msg
+    assert "planning.value_normalisation: 'bounds' is not allowed" in msg
+    with pytest.raises(ConfigError) as ei:
+        config_from_mapping(
+            {"planning": {"max_tree_nodes": 0, "max_fill_rows": 0, "fill_weather_steps": -1}}
+        )
+    msg = str(ei.value)
+    assert "planning.max_tree_nodes: must be >= 1" in msg
+    assert "planning.max_fill_rows: must be >= 1" in msg
+    assert "planning.fill_weather_steps: must be >= 0" in msg
+    with pytest.raises(ConfigError, match=r"planning.max_score_cells: must be >= 2 x \(max_depth "
+                       r"\+ max_fill_rows\) = 16416"):
+        config_from_mapping({"planning": {"max_score_cells": 1000}})
