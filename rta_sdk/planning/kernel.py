@@ -284,6 +284,7 @@ class KernelScoreTable:
     """
 
     MAX_REGIONS = 4096
+    RATE_REGIONS = 64  # regions whose alarm rates (one per weather cell) are kept
     UNBATCHED_ROWS = 16  # rows per fill for a surrogate without batches (score() each)
     BLOCK_PAIRS = 32_768  # (weather cell, traffic level) pairs around a root at most
 
@@ -338,8 +339,10 @@ class KernelScoreTable:
         self.ns_per_row = 0.0  # measured fill cost per row (EMA)
         self.max_fill_rows = int(max_fill_rows)
         self.kr = np.full((_pow2(2 * self.max_cells), 2), -1, dtype=np.int64)
-        self.f = np.zeros((self.max_cells, 2 * self.k + 1), dtype=np.float64)
-        self.st = np.zeros(self.max_cells, dtype=np.int64)
+        # np.full writes every page now: the memory is committed when the planner is
+        # built, not page by page (a fault each) inside searches
+        self.f = np.full((self.max_cells, 2 * self.k + 1), 0.0, dtype=np.float64)
+        self.st = np.full(self.max_cells, 0, dtype=np.int64)
         self.tbs = np.zeros(2, dtype=np.int64)  # rows used, rows evicted
         self.stamp = 0
         self.epoch = 0  # counts clears; region ids of an earlier epoch are void
@@ -349,6 +352,7 @@ class KernelScoreTable:
         self.fill_rows = 0
         self.fill_ns_ema = 0.0
         self._timings: list[tuple[int, float]] = []  # (rows, ns) of recent fills
+        self._rates: dict[int, np.ndarray] = {}  # region -> rate per weather cell (nan: none)
         self._pair_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._top = np.asarray([sp.levels[j] - 1 for j in self.moving], dtype=np.int64)
         self._low = np.asarray([sp.low[j] for j in self.moving], dtype=np.float64)
@@ -391,9 +395,11 @@ class KernelScoreTable:
         combos: Sequence[tuple[int, int]],
         weather_steps: int,
         traffic_steps: int,
+        penalty: Sequence[int] | None = None,
     ) -> Candidates:
         """Cells near (``wcell``, ``traffic``) for each (region, failure mask) of
-        ``combos``, nearest first (and, at one distance, in the order of ``combos``)."""
+        ``combos``, nearest first (a combo's ``penalty`` counts as that much more distance;
+        at one distance, in the order of ``combos``)."""
         offs, dts = self._pairs(weather_steps, traffic_steps)
         center = np.asarray(self.decode(wcell), dtype=np.int64)
         cells = np.clip(center + offs, 0, self._top)
@@ -409,6 +415,12 @@ class KernelScoreTable:
         pi = np.repeat(np.arange(npair, dtype=np.int64)[:, None], nc, 1)
         reg, fm, pi = reg.ravel(), fm.ravel(), pi.ravel()  # pair-major: nearest first
         keys = ((reg * self.nw + wid[pi]) * self.nt + lv[pi]) * (1 << self.n_fail) + fm
+        if penalty is not None and any(penalty):
+            moves = np.asarray([self.space.moves[j] for j in self.moving], dtype=np.int64)
+            dist = (np.abs(offs[first]) // np.maximum(moves, 1)).sum(axis=1) + np.abs(dts[first])
+            pen = np.repeat(np.asarray(penalty, dtype=np.int64)[None, :], npair, 0).ravel()
+            order = np.argsort(dist[pi] + pen, kind="stable")
+            reg, fm, pi, keys = reg[order], fm[order], pi[order], keys[order]
         return Candidates(reg, fm, cells[pi], lv[pi], wid[pi], keys)
 
     def fill(self, cand: Candidates, budget: int | None = None) -> int:
@@ -422,11 +434,8 @@ class KernelScoreTable:
         miss = np.zeros(cand.keys.shape[0], dtype=np.int64)
         if limit <= 0 or self.kernel.tb_missing(self.kr, cand.keys, miss) == 0:
             return 0
-        sel = np.flatnonzero(miss)
-        # a key can appear twice (two combos alike): keep its first
-        _, first = np.unique(cand.keys[sel], return_index=True)
-        first.sort()
-        sel = sel[first][:limit]
+        # (a key listed twice is inferred twice and inserted once: harmless, and rare)
+        sel = np.flatnonzero(miss)[:limit]
         n = len(sel)
         # rows grouped by (region, failure mask): one feature block each
         order = np.lexsort((cand.fmask[sel], cand.region[sel]))
@@ -444,13 +453,24 @@ class KernelScoreTable:
             T = self.space.traffic_low + cand.levels[idx].astype(np.float64)
             fails = [float((fmask >> c) & 1) for c in range(self.n_fail)]
             Xs.append(self.scores.feature_rows(structural, fails, W, T))
-            # the alarm rate depends on the weather cell and the scene only
-            _, first_w, inv = np.unique(cand.wid[idx], return_index=True, return_inverse=True)
-            per_cell = np.asarray(
-                [self.params.alarm_rate(tuple(W[i].tolist()), structural) for i in first_w],
-                dtype=np.float64,
-            )
-            rates_all.append(per_cell[inv.reshape(-1)])
+            # the alarm rate depends on the weather cell and the scene only: once per cell
+            known = self._rates.get(region)
+            if known is None:
+                if len(self._rates) >= self.RATE_REGIONS:
+                    self._rates.clear()
+                known = self._rates[region] = np.full(self.nw, np.nan)
+            wid = cand.wid[idx]
+            rate = known[wid]
+            new = np.isnan(rate)
+            if new.any():
+                uw, first_w = np.unique(wid[new], return_index=True)
+                rows_new = np.flatnonzero(new)[first_w]
+                known[uw] = [
+                    self.params.alarm_rate(tuple(W[i].tolist()), structural)
+                    for i in rows_new.tolist()
+                ]
+                rate = known[wid]
+            rates_all.append(rate)
         perf, col = self.scores.score_rows(np.concatenate(Xs) if len(Xs) > 1 else Xs[0])
         vals = np.empty((n, 2 * self.k + 1), dtype=np.float64)
         vals[:, : self.k] = perf
@@ -516,6 +536,7 @@ class KernelScoreTable:
         self.tbs[0] = 0
         self._regions.clear()
         self._region_list.clear()
+        self._rates.clear()
         self.epoch += 1
 
     def evict(self, keep: int) -> None:
@@ -551,16 +572,14 @@ class KernelScoreTable:
             return
         temporal = [sch[x].low if x in sch else 0.0 for x in self.scores.names.temporal]
         structural = [sch[x].low if x in sch else 0.0 for x in self.scores.names.structural]
-        n = ScoreFn.BLOCK
-        while True:
+        shapes = sorted({ScoreFn.batch_shape(n) for n in range(1, self.max_fill_rows + 1, 16)}
+                        | {ScoreFn.batch_shape(self.max_fill_rows)})
+        for n in shapes:
             W = np.tile(np.asarray(temporal, dtype=np.float64), (n, 1))
             X = self.scores.feature_rows(
                 structural, [0.0] * self.n_fail, W, np.full(n, self.space.traffic_low)
             )
             self.scores.predict(X)
-            if n >= self.max_fill_rows:
-                break
-            n *= 2
 
 
 _EMPTY_I1 = np.zeros(1, dtype=np.int64)
@@ -570,6 +589,8 @@ _EMPTY_F1 = np.zeros(1, dtype=np.float64)
 class KernelSearch(Generic[S]):
     """UCT in the compiled kernel for a :class:`DynamicSimplexSMDP` (parametric generative
     models) or a :class:`TabularSMDP`; the interface of :class:`MCTS`."""
+
+    ALARM_PENALTY = 2  # the root block's other alarm state: as if this much farther
 
     def __init__(
         self,
@@ -637,9 +658,10 @@ class KernelSearch(Generic[S]):
         self.ubuf = np.zeros((need + 1, block), dtype=np.float64)
         self.ust = np.zeros(2 + need + 1, dtype=np.int64)
         self.ust[1] = block  # the current block is spent: the first draw starts the next
-        self.nd_i = np.zeros((max_nodes, kn.NC_NA + 2 * k), dtype=np.int64)
-        self.nd_q = np.zeros((max_nodes, k), dtype=np.float64)
-        self.ch = np.zeros((_pow2(2 * max_nodes), 4), dtype=np.int64)
+        # written through now (np.full): committed memory, no page faults inside a search
+        self.nd_i = np.full((max_nodes, kn.NC_NA + 2 * k), 0, dtype=np.int64)
+        self.nd_q = np.full((max_nodes, k), 0.0, dtype=np.float64)
+        self.ch = np.full((_pow2(2 * max_nodes), 4), 0, dtype=np.int64)
         self.st = np.zeros(kn.N_ST, dtype=np.int64)
         self.sf = np.zeros(kn.N_SF, dtype=np.float64)
         self.sf[kn.SF_QMIN], self.sf[kn.SF_QMAX] = math.inf, -math.inf
@@ -1005,11 +1027,14 @@ class KernelSearch(Generic[S]):
         fm = int(rsi[kn.SI_FAIL]) | (flip if rsi[kn.SI_ALARM] else 0)
         regions = list(dict.fromkeys(int(x) for x in self.seg_reg[: int(self.ip[kn.IP_H])]))
         combos = [(r, fm) for r in regions] + ([(r, fm ^ flip) for r in regions] if flip else [])
+        # the other alarm state is reached less often than the same one nearby
+        penalty = [0] * len(regions) + ([self.ALARM_PENALTY] * len(regions) if flip else [])
         wcell = 0
         for m in range(len(tb.moving)):
             wcell = wcell * int(tb.wgeo[m, 0]) + int(rsi[kn.SI_W + m])
         return tb.candidates(
-            wcell, int(rsi[kn.SI_TRAFFIC]), combos, tb.fill_weather_steps, tb.fill_traffic_steps
+            wcell, int(rsi[kn.SI_TRAFFIC]), combos, tb.fill_weather_steps, tb.fill_traffic_steps,
+            penalty,
         )
 
     def _result(self, it: int, elapsed: float, stopped: str) -> SearchResult[int]:
