@@ -22,6 +22,9 @@ from _stats import machine
 
 import rta_sdk.demo as demo
 
+# a reverse decision the planner finished: the switch is requested, or staying is advised
+DECIDED = ("reverse-requested", "planner-keep")
+
 VARIANTS = {
     "main (python, raw values)": {"kernel": "python", "value_normalisation": "none"},
     "new defaults (auto, minmax)": {},
@@ -56,9 +59,7 @@ def main() -> None:
         tt = np.mean([r.summary["travel_time_s"] for r in runs])
         perf = np.mean([r.summary["time_under_s"].get("performant", 0.0) for r in runs])
         sw = np.mean([r.summary["switches"] for r in runs])
-        planned = sum(
-            1 for r in runs for d in r.decisions if d.planner is not None and d.planner.done
-        )
+        planned = sum(1 for r in runs for d in r.decisions if d.reason.value in DECIDED)
         kernels = sorted({d.planner.kernel for r in runs for d in r.decisions if d.planner})
         print(f"| {name} | {tt:.2f} | {perf:.2f} | {sw:.2f} | {planned} | {', '.join(kernels)} |")
     base = results["main (python, raw values)"]
@@ -69,8 +70,8 @@ def main() -> None:
         advice_differ = 0
         total = 0
         for a, b in zip(base, runs):
-            da = [d.planner.controller for d in a.decisions if d.planner and d.planner.done]
-            db = [d.planner.controller for d in b.decisions if d.planner and d.planner.done]
+            da = [d.planner.controller for d in a.decisions if d.reason.value in DECIDED]
+            db = [d.planner.controller for d in b.decisions if d.reason.value in DECIDED]
             total += min(len(da), len(db))
             advice_differ += sum(x != y for x, y in zip(da, db)) + abs(len(da) - len(db))
         print(f"\n{name} vs main: timelines differ in {len(differ)}/{args.seeds} seeds "
@@ -83,6 +84,46 @@ def main() -> None:
             print(f"  seed {s}, first difference at line {i}:")
             print(f"    main: {a[i] if i < len(a) else '(end)'}")
             print(f"    new:  {b[i] if i < len(b) else '(end)'}")
+    sampled_states(100)
+
+
+def sampled_states(n: int) -> None:
+    """Raw against normalised values on the planner benchmark's sampled states (kernel):
+    how often the chosen controller differs at 500 and at 20,000 iterations."""
+    from bench_planner import NAMES, route, sample_states
+
+    from rta_sdk.config import RewardConfig
+    from rta_sdk.planning.ds_model import DynamicSimplexSMDP, ScoreFn
+    from rta_sdk.planning.generative import load_generative
+    from rta_sdk.planning.kernel import KernelScoreTable, KernelSearch, load_kernel
+    from rta_sdk.surrogate.onnx import OnnxSurrogate
+
+    sur = OnnxSurrogate.load()
+    kern = load_kernel()
+    m = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), load_generative(), RewardConfig(),
+                           (sur.speed_scale_mps,) * 2)
+    table = KernelScoreTable(kern, m)
+    searches = {
+        norm: KernelSearch(m, kernel=kern, table=table, normalise=norm)
+        for norm in ("none", "minmax")
+    }
+    print(f"\n## raw against normalised values on {n} sampled DS states (kernel)\n")
+    print("| iterations | decisions that differ | raw: share of visits to the chosen action "
+          "(median) | normalised: share (median) |\n|---|---|---|---|")
+    states = sample_states(n)
+    for iters in (500, 20_000):
+        differ = 0
+        shares: dict[str, list[float]] = {"none": [], "minmax": []}
+        for i, s in enumerate(states):
+            acts = {}
+            for norm, ks in searches.items():
+                ks.reseed(i)
+                r = ks.search(s, max_iterations=iters, actions=(0, 1))
+                acts[norm] = r.action
+                shares[norm].append(max(r.policy))
+            differ += acts["none"] != acts["minmax"]
+        print(f"| {iters} | {differ}/{n} | {np.median(shares['none']):.2f} | "
+              f"{np.median(shares['minmax']):.2f} |")
 
 
 if __name__ == "__main__":
