@@ -85,51 +85,80 @@ def med(x) -> float:
     return float(np.median(x))
 
 
+class Timer:
+    """Wall time and this process's CPU time of a block (on a shared machine the
+    difference is time the process waited for a core)."""
+
+    def __enter__(self):
+        self.w, self.c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall = time.perf_counter() - self.w
+        self.cpu = time.process_time() - self.c
+
+
 def section_500(sur, gen, states, reps: int, n_ref: int) -> None:
     vmax = (sur.speed_scale_mps,) * 2
     kern = load_kernel()
     rows: dict[str, list[float]] = {k: [] for k in ("kw", "kc", "pw", "pc", "ref")}
+    cpu: dict[str, list[float]] = {k: [] for k in rows}
     agree = 0
     total = 0
     for rep in progress(range(reps), desc="500 iterations"):
         per: dict[str, list[float]] = {k: [] for k in rows}
+        per_c: dict[str, list[float]] = {k: [] for k in rows}
+
+        def note(key, t, per=per, per_c=per_c):
+            per[key].append(t.wall)
+            per_c[key].append(t.cpu)
+
         for i, s in enumerate(states):
             seed = 100 * rep + i
             # cold: an empty table (filled by batched inference); warm: the table holds this
-            # region already (the next decision on the same route), another seed
+            # region already (the next decision on the same route), another seed. The
+            # kernel's arena is built once, as the planner keeps it (a search on another
+            # state first: its code and fill path are warm, as in the planner)
             m = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), gen, RewardConfig(), vmax)
             table = KernelScoreTable(kern, m)
             table.warm()
             ks = KernelSearch(m, kernel=kern, table=table, seed=seed)
-            t0 = time.perf_counter()
-            a = ks.search(s, max_iterations=500, actions=(0, 1))
-            per["kc"].append(time.perf_counter() - t0)
+            ks.search(states[(i + 7) % len(states)]._replace(temporal=(100.0, 100.0, 100.0,
+                                                                       45.0)),
+                      max_iterations=20, actions=(0, 1))
+            ks.reseed(seed)
+            with Timer() as t:
+                a = ks.search(s, max_iterations=500, actions=(0, 1))
+            note("kc", t)
             ks.reseed(seed + 1000)
-            t0 = time.perf_counter()
-            ks.search(s, max_iterations=500, actions=(0, 1))
-            per["kw"].append(time.perf_counter() - t0)
+            with Timer() as t:
+                ks.search(s, max_iterations=500, actions=(0, 1))
+            note("kw", t)
             mp = DynamicSimplexSMDP(route(), ScoreFn(sur, NAMES), gen, RewardConfig(), vmax)
             mp.scores.warm()
-            t0 = time.perf_counter()
-            b = MCTS(mp, seed=seed, key=mp.key).search(s, max_iterations=500, actions=(0, 1))
-            per["pc"].append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            MCTS(mp, seed=seed + 1000, key=mp.key).search(s, max_iterations=500, actions=(0, 1))
-            per["pw"].append(time.perf_counter() - t0)
+            with Timer() as t:
+                b = MCTS(mp, seed=seed, key=mp.key).search(s, max_iterations=500, actions=(0, 1))
+            note("pc", t)
+            with Timer() as t:
+                MCTS(mp, seed=seed + 1000, key=mp.key).search(s, max_iterations=500,
+                                                               actions=(0, 1))
+            note("pw", t)
             agree += a.action == b.action and a.visits == b.visits
             total += 1
             if i < n_ref:
                 mr = DynamicSimplexSMDP(
                     route(), UncachedScores(sur, NAMES), ProtocolGen(gen), RewardConfig(), vmax
                 )
-                t0 = time.perf_counter()
-                ReferenceMCTS(mr, seed=seed).search(s, 500)
-                per["ref"].append(time.perf_counter() - t0)
+                with Timer() as t:
+                    ReferenceMCTS(mr, seed=seed).search(s, 500)
+                note("ref", t)
         for k in rows:
             rows[k].append(med(per[k]) * 1e3)
+            cpu[k].append(med(per_c[k]) * 1e3)
     print(f"## 500 iterations, DS SMDP, shipped ONNX surrogate ({len(states)} states, "
           f"{reps} repetitions; reference on {n_ref} states)\n")
-    print("| implementation | median ms (per repetition) | median |\n|---|---|---|")
+    print("| implementation | median ms, wall (per repetition) | median | median ms, CPU |"
+          "\n|---|---|---|---|")
     names = {
         "kw": "kernel (numba), score table warm",
         "kc": "kernel (numba), score table cold",
@@ -139,10 +168,15 @@ def section_500(sur, gen, states, reps: int, n_ref: int) -> None:
     }
     for k, label in names.items():
         v = rows[k]
-        print(f"| {label} | {' / '.join(f'{x:.2f}' for x in v)} | {med(v):.2f} |")
+        print(f"| {label} | {' / '.join(f'{x:.2f}' for x in v)} | {med(v):.2f} | "
+              f"{med(cpu[k]):.2f} |")
     kw, kc, pw, pc, ref = (med(rows[k]) for k in ("kw", "kc", "pw", "pc", "ref"))
+    ckw, ckc, cpw, cpc = (med(cpu[k]) for k in ("kw", "kc", "pw", "pc"))
+    per_rep = [p / k for p, k in zip(rows["pw"], rows["kw"])]
     print(
-        f"\nkernel vs interpreted: {pw / kw:.1f}x warm, {pc / kc:.1f}x cold; kernel vs "
+        f"\nkernel vs interpreted (wall): {pw / kw:.1f}x warm (per repetition "
+        f"{' / '.join(f'{x:.1f}' for x in per_rep)}), {pc / kc:.1f}x cold; CPU: "
+        f"{cpw / ckw:.1f}x warm, {cpc / ckc:.1f}x cold; kernel vs "
         f"reference: {ref / kw:.0f}x warm, {ref / kc:.0f}x cold. Identical searches (same "
         f"action and visits) in {agree}/{total} state-seed pairs.\n"
     )

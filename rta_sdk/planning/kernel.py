@@ -336,6 +336,10 @@ class KernelScoreTable:
         self.fill_traffic_steps = self.nt - 1  # all levels: visits spread over the range
         self.near_weather_steps = 1 if 3 ** len(self.moving) * self.nt <= self.BLOCK_PAIRS else 0
         self.near_traffic_steps = self.nt - 1
+        # rows of a missing cell's neighbourhood: the least a fill infers
+        self.near_rows = (
+            min(3 ** len(self.moving), self.nw) if self.near_weather_steps else 1
+        ) * self.nt
         self.ns_per_row = 0.0  # measured fill cost per row (EMA)
         self.max_fill_rows = int(max_fill_rows)
         self.kr = np.full((_pow2(2 * self.max_cells), 2), -1, dtype=np.int64)
@@ -491,8 +495,6 @@ class KernelScoreTable:
         if len(self._timings) > 32:
             del self._timings[0]
         return n
-
-    MIN_ROWS = 64
 
     def fill_cost_ns(self) -> tuple[float, float]:
         """(fixed [ns], per row [ns]) of a fill, fitted to the recent fills; (0, 0) before
@@ -944,8 +946,9 @@ class KernelSearch(Generic[S]):
                 tb = self.table
                 assert tb is not None  # only the DS model misses
                 rows = tb.rows_within(dl - self.kernel.now(self.ip))
-                if st[kn.ST_IT] > 0 and rows < tb.MIN_ROWS:
-                    return int(st[kn.ST_IT]), "budget"  # no fill would end before the deadline
+                if st[kn.ST_IT] > 0 and rows < tb.near_rows:
+                    # not even the missing cell's neighbourhood would be in before the deadline
+                    return int(st[kn.ST_IT]), "budget"
                 budget_rows = rows
             self._fill(budget_rows)
 
