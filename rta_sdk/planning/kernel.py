@@ -277,10 +277,10 @@ class KernelScoreTable:
 
     A cell is (region, moving-weather cell, traffic level, failures with the alarm folded
     in); a region is a scene's structural features with the values of the temporal
-    features that do not move. A miss fills the cell's neighbourhood: the weather cells
-    within ``fill_weather_steps`` weather queries and every traffic level, at most
-    ``max_fill_rows`` rows (nearest first), in one batched inference. At ``max_cells`` rows
-    the least recently used half is evicted.
+    features that do not move. :meth:`fill` infers a list of candidate cells (the search
+    builds it: the missing cell's neighbourhood, then its root block of
+    ``fill_weather_steps`` weather queries) in one batched call, at most ``max_fill_rows``
+    rows. At ``max_cells`` rows the least recently used half is evicted.
     """
 
     MAX_REGIONS = 4096
@@ -340,7 +340,6 @@ class KernelScoreTable:
         self.near_rows = (
             min(3 ** len(self.moving), self.nw) if self.near_weather_steps else 1
         ) * self.nt
-        self.ns_per_row = 0.0  # measured fill cost per row (EMA)
         self.max_fill_rows = int(max_fill_rows)
         self.kr = np.full((_pow2(2 * self.max_cells), 2), -1, dtype=np.int64)
         # np.full writes every page now: the memory is committed when the planner is
