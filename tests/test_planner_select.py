@@ -106,7 +106,7 @@ import sys
 class _NoNumba:
     def find_spec(self, name, path=None, target=None):
         if name == "numba" or name.startswith("numba.") or name == "llvmlite":
-            raise ImportError("numba blocked by the test")
+            raise ModuleNotFoundError(f"No module named {name!r} (blocked by the test)")
 sys.meta_path.insert(0, _NoNumba())
 """
 
