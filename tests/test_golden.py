@@ -42,6 +42,9 @@ def _enc(o: Any) -> Any:
 
 def fingerprint(decisions: list[Any]) -> dict[str, Any]:
     rows = [_enc(d) for d in decisions]
+    for r in rows:  # the compiled kernel and the reference search answer alike; only the
+        if r.get("planner"):  # name of the one that answered differs with the `fast` extra
+            r["planner"].pop("kernel", None)
     blob = json.dumps(rows, sort_keys=True, separators=(",", ":")).encode()
     reasons = Counter(r["reason"] for r in rows)
     return {
