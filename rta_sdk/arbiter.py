@@ -206,7 +206,7 @@ class Arbiter:
         self.reverse_switches = 0
         self.steps = 0
         self._start_t: float | None = None
-        self._last_event_t: float | None = None
+        self._last_event_t = 0.0  # t_s of the last decision event
         self._known_monitors: tuple[str, ...] = ()
         self._known_set: frozenset[str] = frozenset()
         self._planning = False
@@ -353,9 +353,7 @@ class Arbiter:
             return self._force(ctx, Reason.INVALID_OBSERVATION, _describe(exc))
         reason, detail = self._time.accept(obs.t_s)
         if reason is Reason.TIME_REANCHORED:
-            self._events.reset()
-            self._planning = False
-            self._last_event_t = None
+            self._events.reset()  # the next accepted step starts the events afresh
         if reason is not None:
             return self._force(ctx, reason, detail)
         ctx.obs = Observation(
@@ -422,9 +420,8 @@ class Arbiter:
         sw = self._switching
         if after is None or sw.active == 0 or sw.handover is not None or self._planning:
             return ()
-        if self._last_event_t is not None and t - self._last_event_t >= after:
-            return (EventKind.TIMER,)
-        return ()
+        # the first accepted observation is always a START event, so this is set
+        return (EventKind.TIMER,) if t - self._last_event_t >= after else ()
 
     def _fixed(self, ctx: _Step) -> Decision | None:
         """Stage 3: the single-controller baselines ignore every alarm by design."""

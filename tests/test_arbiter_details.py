@@ -250,3 +250,140 @@ def test_handover_and_planning_decisions_carry_time_and_events() -> None:
     assert (d.reason, d.t_s, d.events) == (Reason.REVERSE_REQUESTED, 0.3, (EventKind.MONITOR,))
     d = a.step(Observation(0.4, 1.0, NOMINAL, monitors={"m": "OK"}))
     assert (d.reason, d.t_s, d.events) == (Reason.HANDOVER_WARMUP, 0.4, ())
+
+
+def test_the_time_line_boundaries() -> None:
+    a = Arbiter(
+        cfg(strategy="simplex", limits={"max_time_jump_s": 10.0, "reanchor_after_steps": 3}),
+        clock=FakeClock(),
+    )
+    assert not first(a, t=5.0).fault
+    assert not first(a, t=5.0).fault  # the same time again is accepted
+    assert not first(a, t=15.0).fault  # a jump of exactly max_time_jump_s is accepted
+    d = first(a, t=25.01)
+    assert d.reason is Reason.TIME_JUMP
+    assert (
+        d.detail == "t_s 25.010000 is 10.010 s after the last 15.000000 (limits.max_time_jump_s 10)"
+    )
+    d = first(a, t=1.0)
+    assert (d.reason, d.detail) == (Reason.TIME_BACKWARDS, "t_s 1.000000 < last 15.000000")
+    assert first(a, t=1.0).reason is Reason.TIME_BACKWARDS  # equal times do not build a line
+    assert first(a, t=2.0).reason is Reason.TIME_BACKWARDS
+    d = first(a, t=3.0)  # 1.0, 2.0, 3.0: three increasing rejected times
+    assert (d.reason, d.detail) == (
+        Reason.TIME_REANCHORED,
+        "time line re-anchored at t_s 3.000000 (was 15.000000)",
+    )
+    d = first(a, t=3.05)
+    assert not d.fault and d.events == START
+    assert first(a, t=1.0).reason is Reason.TIME_BACKWARDS  # one rejected time: no re-anchor
+    assert not first(a, t=3.1).fault
+
+
+def test_missing_verdicts_have_their_detail_and_zero_margin() -> None:
+    buf = io.StringIO()
+    a = Arbiter(
+        cfg(strategy="simplex", monitors={"expected": ["occ"]}),
+        clock=FakeClock(),
+        records=RecordWriter(buf),
+    )
+    first(a, monitors={"occ": "OK", "blur": "OK"})
+    d = first(a, t=0.1)
+    assert d.reason is Reason.MONITOR_UNKNOWN
+    assert d.detail == "monitor blur: UNKNOWN (monitor verdict missing)"
+    rec = json.loads(buf.getvalue().splitlines()[-1])
+    assert rec["monitors"]["occ"] == {
+        "verdict": "UNKNOWN",
+        "margin": 0.0,
+        "detail": "expected verdict missing",
+    }
+    assert rec["monitors"]["blur"] == {
+        "verdict": "UNKNOWN",
+        "margin": 0.0,
+        "detail": "monitor verdict missing",
+    }
+    assert "freshness" not in rec["monitors"]  # no inputs configured: no freshness verdict
+
+
+def test_the_monitor_name_limit_is_inclusive() -> None:
+    a = Arbiter(cfg(strategy="simplex", limits={"max_monitor_names": 3}), clock=FakeClock())
+    assert not first(a, monitors={"a": "OK", "b": "OK", "c": "OK"}).fault
+    d = first(a, t=0.1, monitors={"a": "OK", "b": "OK", "c": "OK", "d": "OK"})
+    assert d.reason is Reason.INVALID_OBSERVATION and d.detail.startswith(
+        "observation.monitors: 4 distinct monitor names, at most 3"
+    )
+
+
+def test_samples_detail_names_the_type() -> None:
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock())
+    d = a.step(Observation(0.0, 1.0, NOMINAL), samples=[1])  # type: ignore[arg-type]
+    assert d.detail == "samples: expected a mapping, got list"
+
+
+def test_defaults_and_public_state() -> None:
+    from rta_sdk.types import Role
+
+    a = Arbiter()
+    assert a.config.strategy == "dynamic-simplex" and a.model_error is None
+    assert [c.role for c in a.controllers] == [Role.PERFORMANT, Role.SAFETY]
+    assert a.closed is False and a.planning is False and a.shadow is None
+    assert a.active == "performant" and a.switch_count == 0 and a.safety == 1
+
+
+def test_planning_decisions_carry_their_time() -> None:
+    from rta_sdk import PlannerAdvice
+
+    class Slow:
+        def reset(self, root: object, candidates: object) -> None:
+            return None
+
+        def think(self, budget_ms: float) -> PlannerAdvice:
+            return PlannerAdvice(None, False)
+
+    c = cfg(strategy="dynamic-simplex", switching={"initial_controller": "safety"})
+    a = Arbiter(c, clock=FakeClock(), planner=Slow())
+    first(a)
+    d = first(a, t=0.25)
+    assert (d.reason, d.t_s, d.events) == (Reason.PLANNING, 0.25, ())
+
+
+def test_forward_selector_picks_the_rung_with_the_best_reward() -> None:
+    from rta_sdk.types import ControlAction
+
+    three = [
+        {"id": "performant", "role": "performant", "max_speed_mps": 8.0},
+        {"id": "middle", "role": "intermediate", "max_speed_mps": 6.0},
+        {"id": "safety", "role": "safety", "max_speed_mps": 5.0},
+    ]
+
+    class Three:
+        n_controllers = 3
+        digest = "3"
+
+        def __init__(self, scores: tuple) -> None:
+            self.scores = scores
+
+        def score(self, features: object) -> object:
+            return self.scores
+
+    bad_p = (Scores(0.9, 0.9), Scores(0.6, 0.0), Scores(0.5, 0.0))
+    a = Arbiter(
+        cfg(strategy="simplex", controllers=three), clock=FakeClock(), surrogate=Three(bad_p)
+    )
+    d = first(a)
+    assert (d.controller, d.reason, d.switch_kind) == (
+        "middle",
+        Reason.MYOPIC_FORWARD,
+        SwitchKind.FORWARD,
+    )
+    assert d.control_action == ControlAction(6.0, 3.0, d.control_action.note) and d.t_s == 0.0
+    assert d.events == START and a.planning is False
+    tie = (Scores(0.5, 0.0), Scores(0.5, 0.0), Scores(0.5, 0.0))
+    b = Arbiter(cfg(strategy="simplex", controllers=three), clock=FakeClock(), surrogate=Three(tie))
+    assert first(b).controller == "performant"  # a tie keeps the current rung
+    c = Arbiter(
+        cfg(strategy="simplex", controllers=three, switching={"initial_controller": "middle"}),
+        clock=FakeClock(),
+        surrogate=Three((Scores(1.0, 0.0), Scores(0.1, 0.5), Scores(0.5, 0.0))),
+    )
+    assert first(c).controller == "safety"  # only safer rungs: never back up to performant
