@@ -387,3 +387,89 @@ def test_forward_selector_picks_the_rung_with_the_best_reward() -> None:
         surrogate=Three((Scores(1.0, 0.0), Scores(0.1, 0.5), Scores(0.5, 0.0))),
     )
     assert first(c).controller == "safety"  # only safer rungs: never back up to performant
+
+
+def test_every_critical_verdict_with_a_component_sets_its_failure_flag() -> None:
+    from rta_sdk.monitors import MonitorBank
+
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock())
+    first(
+        a,
+        monitors={
+            "a": "OK",
+            "b": Assessment(Verdict.CRITICAL, -1.0, "", "camera_left_failed"),
+            "c": Assessment(Verdict.CRITICAL, -1.0, "", "camera_right_failed"),
+        },
+    )
+    assert a._events._ref is not None and a._events._ref.failures == (0, 1, 1)
+
+    class Crit:
+        def assess(self, sample: object, now_s: float) -> Assessment:
+            return Assessment(Verdict.CRITICAL, -1.0, "", "camera_left_failed")
+
+        def reset(self) -> None:
+            return None
+
+    bank = MonitorBank(
+        {"ok": Crit(), "cam": Crit()},
+        permanent_after_s=0.0,
+        components={"cam": "camera_center_failed"},
+    )
+    b = Arbiter(cfg(strategy="simplex"), clock=FakeClock(), monitors=bank)
+    first(b)
+    b.step(Observation(0.1, 1.0, NOMINAL), samples={"ok": 1, "cam": 1})
+    # the configured component wins over the monitor's own; both faults are permanent
+    assert b._events._ref is not None and b._events._ref.failures == (1, 1, 0)
+
+
+def test_a_completed_handover_is_recorded_and_the_tick_judges_the_place() -> None:
+    buf = io.StringIO()
+    c = cfg(strategy="d-myopic", switching={"warmup_s": 0.0, "handover_speed_mps": 6.0})
+    a = Arbiter(c, clock=FakeClock(), records=RecordWriter(buf))
+    first(a)
+    a.step(Observation(0.1, 6.0, {**NOMINAL, "camera_center_failed": 1.0}))
+    a.step(Observation(0.2, 6.0, NOMINAL))  # reverse requested
+    a.step(Observation(0.25, 6.0, {**NOMINAL, "traffic_signs": 1.0}))  # an event
+    d = a.step(Observation(0.3, 6.0, {**NOMINAL, "traffic_signs": 1.0}))  # no event: the tick
+    assert d.reason is Reason.DOMAIN_RULE and not d.events  # at exactly the speed: the place
+    a.step(Observation(0.35, 6.0, NOMINAL))
+    d = a.step(Observation(0.4, 6.0, NOMINAL))
+    assert d.reason is Reason.HANDOVER_DONE and d.switched and not d.events
+    recs = [json.loads(x) for x in buf.getvalue().splitlines()]
+    assert recs[-1]["reason"] == "handover-done" and recs[-1]["latency_us"] >= 0.0
+    assert [r["step"] for r in recs] == sorted({r["step"] for r in recs})
+
+
+def test_counters_accumulate() -> None:
+    a = Arbiter(cfg(strategy="simplex"), clock=FakeClock())
+    for i in range(3):
+        first(a, t=0.1 * i, speed=-1.0)
+    assert (
+        a.fault_counts["invalid-observation"] == 3 and a.reason_counts["invalid-observation"] == 3
+    )
+    a.close()
+    for i in range(2):
+        first(a, t=1.0 + i, speed=-1.0)
+    assert a.fault_counts["use-after-close"] == 0  # no records configured: nothing is lost
+
+    class Bad:
+        def now_ns(self) -> object:
+            raise RuntimeError("clock")
+
+    b = Arbiter(cfg(strategy="simplex"), clock=Bad())  # type: ignore[arg-type]
+    first(b)
+    first(b, t=0.1)
+    assert b.fault_counts["clock-fault"] == 6  # every read: 4 in the scored step, 2 in the other
+
+
+def test_traffic_levels_at_their_edges() -> None:
+    from rta_sdk.events import traffic_level
+
+    edges = [2.5, 5.5]
+    assert [traffic_level(v, edges, None, 0.5) for v in (2.49, 2.5, 5.5)] == [0, 1, 2]
+    assert traffic_level(3.0, edges, 0, 0.5) == 1  # exactly edge + hysteresis: up
+    assert traffic_level(2.99, edges, 0, 0.5) == 0
+    assert traffic_level(2.0, edges, 1, 0.5) == 1  # exactly edge - hysteresis: stays
+    assert traffic_level(1.99, edges, 1, 0.5) == 0
+    assert traffic_level(9.0, edges, 0, 0.5) == 2  # climbs one level at a time, to the top
+    assert traffic_level(0.0, edges, 2, 0.5) == 0
