@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from rta_sdk import ConfigError
+from rta_sdk import PlannerError
 from rta_sdk.planning.mcts import MCTS, Transition
 from rta_sdk.testing import FakeClock
 
@@ -192,8 +192,21 @@ def test_cancel_stops_search() -> None:
 
 @pytest.mark.parametrize("budget", [0, -1.0, float("nan")])
 def test_rejects_bad_budget(budget) -> None:
-    with pytest.raises(ConfigError, match="budget_ms: must be > 0"):
+    with pytest.raises(PlannerError, match="budget_ms: must be > 0"):
         MCTS(Chain()).search(ChainState(0, 0), budget_ms=budget)
+
+
+def test_misuse_of_the_search_is_a_planner_error() -> None:
+    m = MCTS(Chain())
+    with pytest.raises(PlannerError, match=r"run\(\) before set_root"):
+        m.run(max_iterations=1)
+    m.set_root(ChainState(0, 0))
+    with pytest.raises(PlannerError, match="needs budget_ms, max_iterations or cancel"):
+        m.run()
+    with pytest.raises(PlannerError, match="max_iterations: must be >= 1"):
+        m.run(max_iterations=0)
+    with pytest.raises(PlannerError, match="no actions"):
+        m.set_root(ChainState(0, 0), actions=())
 
 
 def test_subtree_reuse() -> None:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from rta_sdk import ConfigError, av_schema
+from rta_sdk import ConfigError, PlannerError, av_schema
 from rta_sdk.clock import ManualClock
 from rta_sdk.config import RewardConfig
 from rta_sdk.planning import _kernel_src as kn
@@ -209,17 +209,17 @@ def test_cancel_is_checked_before_each_iteration(kernel) -> None:
 
 @pytest.mark.parametrize("budget", [0, -1.0, float("nan")])
 def test_rejects_bad_budget(kernel, budget) -> None:
-    with pytest.raises(ConfigError, match="budget_ms: must be > 0"):
+    with pytest.raises(PlannerError, match="budget_ms: must be > 0"):
         KernelSearch(chain(), kernel=kernel).search(0, budget_ms=budget)
 
 
 def test_rejects_what_it_cannot_search(kernel) -> None:
     ks = KernelSearch(chain(), kernel=kernel)
-    with pytest.raises(ConfigError, match="run\\(\\) before set_root"):
+    with pytest.raises(PlannerError, match="run\\(\\) before set_root"):
         ks.run(max_iterations=1)
-    with pytest.raises(ConfigError, match=r"root actions \[3\] are not in 0\.\.2"):
+    with pytest.raises(PlannerError, match=r"root actions \[3\] are not in 0\.\.2"):
         ks.set_root(0, (0, 3))
-    with pytest.raises(ConfigError, match=r"state 9 is not in 0\.\.4"):
+    with pytest.raises(PlannerError, match=r"state 9 is not in 0\.\.4"):
         ks.set_root(9)
 
     class Scripted:

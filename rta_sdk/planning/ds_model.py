@@ -1,4 +1,6 @@
-"""The Dynamic Simplex SMDP (SPEC section 3, Algorithm 1), generalised to K controllers.
+"""The Dynamic Simplex SMDP, generalised to K controllers.
+
+The paper's section 3.2 ("Non-Myopic Planner") and Algorithm 1 define it.
 
 A transition from state s under action a (the controller to drive):
   v   = surrogate performance of a * v_max(a)                      sampled speed [m/s]
@@ -9,7 +11,8 @@ A transition from state s under action a (the controller to drive):
   else scene if t_e < t_q; else scene and weather if t_e == t_q; else weather (t_q).
 Traffic density is resampled on every transition; t_q counts down to the next weather query
 and resets to tau_q after it. The horizon is the end of the ``horizon`` scenes ahead; the
-reward is R(s, a) of SPEC section 2, with the switching cost on reverse switches only.
+reward is R(s, a) of the paper's section 2.2 (problem formulation), with the switching cost
+on reverse switches only.
 
 Speed by design, not by cutting the model: states are named tuples; surrogate scores come
 from a bounded table over the discretised state (weather on the generative model's lattice,

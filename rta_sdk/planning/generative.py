@@ -1,4 +1,6 @@
-"""Generative models the Dynamic Simplex SMDP samples from (SPEC section 3).
+"""Generative models the Dynamic Simplex SMDP samples from.
+
+The paper's technical appendix ("Generative Model") and Algorithm 1 define them.
 
 :class:`GenerativeModels` is the protocol. :class:`ParametricGenerativeModels` holds the
 documented parametric defaults; fitted parameters (from ``models/generative.json``) load

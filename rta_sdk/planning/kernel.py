@@ -781,7 +781,7 @@ class KernelSearch(Generic[S]):
             and model.tau_q == old.tau_q
             and model.alarm_component == old.alarm_component
         ):
-            raise ConfigError("retarget: the new model differs in more than its route")
+            raise PlannerError("retarget: the new model differs in more than its route")
         self.model = model
         self.ip[kn.IP_H] = model.horizon
         self.seg_len = np.asarray([s.length_m for s in model.route], dtype=np.float64)
@@ -797,23 +797,23 @@ class KernelSearch(Generic[S]):
         m = self.model
         if isinstance(m, TabularSMDP):
             if not (isinstance(state, (int, np.integer)) and 0 <= state < m.n_states):
-                raise ConfigError(f"state {state!r} is not in 0..{m.n_states - 1}")
+                raise PlannerError(f"state {state!r} is not in 0..{m.n_states - 1}")
             s = int(state)
             return np.asarray([s], dtype=np.int64), np.zeros(2, dtype=np.float64), s
         if not isinstance(state, PlanState):
-            raise ConfigError(f"the DS root must be a PlanState, got {type(state).__name__}")
+            raise PlannerError(f"the DS root must be a PlanState, got {type(state).__name__}")
         tb = self.table
         if tb is None:
-            raise ConfigError("no score table")
+            raise PlannerError("no score table")
         sp = tb.space
         n_fail = int(self.ip[kn.IP_NFAIL])
         if len(state.failures) != n_fail or len(state.temporal) != tb.n_temporal:
-            raise ConfigError(
+            raise PlannerError(
                 f"root state: {len(state.temporal)} temporal values and {len(state.failures)} "
                 f"failure flags, the model has {tb.n_temporal} and {n_fail}"
             )
         if not 0 <= state.scene < int(self.ip[kn.IP_H]):
-            raise ConfigError(f"root state: scene {state.scene} is beyond the horizon")
+            raise PlannerError(f"root state: scene {state.scene} is beyond the horizon")
         fmask = sum(1 << c for c, f in enumerate(state.failures) if f)
         si = [
             state.scene,
@@ -849,7 +849,7 @@ class KernelSearch(Generic[S]):
         rsi, rsv, key = self._encode(state)
         acts = tuple(actions) if actions is not None else tuple(self.model.actions(state))  # type: ignore[arg-type]  # S is the model's state type
         if not acts:
-            raise ConfigError("root state has no actions")
+            raise PlannerError("root state has no actions")
         width = (
             int(self.ip[kn.IP_K])
             if self.ip[kn.IP_KIND] == kn.KIND_DS
@@ -857,7 +857,7 @@ class KernelSearch(Generic[S]):
         )
         bad = [a for a in acts if not (isinstance(a, (int, np.integer)) and 0 <= a < width)]
         if bad:
-            raise ConfigError(f"root actions {bad} are not in 0..{width - 1}")
+            raise PlannerError(f"root actions {bad} are not in 0..{width - 1}")
         self._rsi, self._rsv = rsi, rsv
         self._block = None  # the root block is built (around this root) on the first miss
         if self._wS.shape[1] != rsi.shape[0]:
@@ -897,13 +897,13 @@ class KernelSearch(Generic[S]):
         cancel: Cancel | None = None,
     ) -> SearchResult[int]:
         if budget_ms is None and max_iterations is None and cancel is None:
-            raise ConfigError("search needs budget_ms, max_iterations or cancel")
+            raise PlannerError("search needs budget_ms, max_iterations or cancel")
         if budget_ms is not None and not budget_ms > 0:
-            raise ConfigError(f"budget_ms: must be > 0, got {budget_ms}")
+            raise PlannerError(f"budget_ms: must be > 0, got {budget_ms}")
         if max_iterations is not None and max_iterations < 1:
-            raise ConfigError(f"max_iterations: must be >= 1, got {max_iterations}")
+            raise PlannerError(f"max_iterations: must be >= 1, got {max_iterations}")
         if not self._root_set:
-            raise ConfigError("run() before set_root()")
+            raise PlannerError("run() before set_root()")
         self._sync_regions()
         if self.table is not None:
             self.st[kn.ST_STAMP] = self.table.stamp

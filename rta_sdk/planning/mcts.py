@@ -36,7 +36,7 @@ from typing import Generic, Protocol, TypeVar
 import numpy as np
 
 from ..clock import SYSTEM_CLOCK, Clock
-from ..errors import ConfigError
+from ..errors import ConfigError, PlannerError
 
 S = TypeVar("S", bound=Hashable)
 A = TypeVar("A")
@@ -154,7 +154,7 @@ class MCTS(Generic[S, A]):
         """
         acts = tuple(actions) if actions is not None else tuple(self.model.actions(state))
         if not acts:
-            raise ConfigError("root state has no actions")
+            raise PlannerError("root state has no actions")
         reused = False
         new: _Node | None = None
         if self._root is not None:
@@ -179,14 +179,14 @@ class MCTS(Generic[S, A]):
         cancel: Cancel | None = None,
     ) -> SearchResult[A]:
         if budget_ms is None and max_iterations is None and cancel is None:
-            raise ConfigError("search needs budget_ms, max_iterations or cancel")
+            raise PlannerError("search needs budget_ms, max_iterations or cancel")
         if budget_ms is not None and not budget_ms > 0:
-            raise ConfigError(f"budget_ms: must be > 0, got {budget_ms}")
+            raise PlannerError(f"budget_ms: must be > 0, got {budget_ms}")
         if max_iterations is not None and max_iterations < 1:
-            raise ConfigError(f"max_iterations: must be >= 1, got {max_iterations}")
+            raise PlannerError(f"max_iterations: must be >= 1, got {max_iterations}")
         root, state = self._root, self._root_state
         if root is None or state is None:
-            raise ConfigError("run() before set_root()")
+            raise PlannerError("run() before set_root()")
         clock = self.clock
         start = clock.now_ns()
         deadline = None if budget_ms is None else start + int(budget_ms * 1e6)
