@@ -37,3 +37,13 @@ def test_readme_embedding_example_runs(tmp_path: Path, monkeypatch: pytest.Monke
     # back to the performant controller only through a handover after the planner's answer
     assert all(d[1:] == ("performant", "handover-done") for d in drivers[2:3]), drivers
     assert scope["arbiter"].model_error is None  # type: ignore[attr-defined]
+
+
+def test_configuration_doc_shows_the_default_config() -> None:
+    """docs/configuration.md's default section is what `rta config default` prints."""
+    from rta_sdk.config import default_config_text
+
+    doc = (README.parent / "docs" / "configuration.md").read_text(encoding="utf-8")
+    start = doc.index("## The default")
+    block = doc[start:].split("```toml\n", 1)[1].split("\n```", 1)[0]
+    assert block.strip() == default_config_text().strip()
