@@ -47,3 +47,27 @@ def test_configuration_doc_shows_the_default_config() -> None:
     start = doc.index("## The default")
     block = doc[start:].split("```toml\n", 1)[1].split("\n```", 1)[0]
     assert block.strip() == default_config_text().strip()
+
+
+def test_readme_rta_commands_parse() -> None:
+    """Every `rta ...` line of the README's shell blocks is a valid command line."""
+    import shlex
+
+    from rta_sdk.cli import build_parser
+
+    lines = [
+        ln.split("#", 1)[0].strip()
+        for block in blocks("bash")
+        for ln in block.splitlines()
+        if ln.strip().startswith("rta ")
+    ]
+    assert len(lines) >= 8
+    parser = build_parser()
+    for line in lines:
+        argv = [a for a in shlex.split(line)[1:] if a != ">"]
+        if "default" in argv and argv[:1] == ["config"]:
+            argv = argv[:2]  # `rta config default > rta.toml`
+        try:
+            parser.parse_args(argv)
+        except SystemExit as exc:  # argparse rejects the line
+            raise AssertionError(f"README command does not parse: {line}") from exc
