@@ -33,6 +33,7 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 KINDS = ("local", "ray", "inline")
+RAY_DEPTH = 2  # tasks queued at a Ray actor at once (one running, one waiting)
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,35 +284,84 @@ class RayExecutor:
         worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
         st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
         todo = deque(range(len(tasks)))
-        free = [worker_cls.remote(setup) for _ in range(max(1, min(self.workers, len(tasks))))]
-        running: dict[Any, tuple[int, Any]] = {}
+        n_actors = max(1, min(self.workers, len(tasks)))
+        # each actor holds up to RAY_DEPTH tasks: the next one is queued at the actor while
+        # the current one runs, so the driver's round trip is not idle time on the worker.
+        # An actor runs its tasks in submission order: the oldest pending one is running.
+        queues: dict[int, tuple[Any, deque[tuple[Any, int]]]] = {}
+        for _ in range(n_actors):
+            a = worker_cls.remote(setup)
+            queues[id(a)] = (a, deque())
+        owner: dict[Any, int] = {}  # pending ref -> its actor's key
         try:
-            while todo or running:
-                while todo and free:
-                    i, actor = todo.popleft(), free.pop()
-                    st.attempts[i] += 1
-                    running[actor.run.remote(fn, tasks[i])] = (i, actor)
-                (ref,), _ = ray.wait(list(running), num_returns=1)
-                i, actor = running.pop(ref)
+            while todo or owner:
+                for key, (actor, q) in list(queues.items()):
+                    while todo and len(q) < RAY_DEPTH:
+                        i = todo.popleft()
+                        st.attempts[i] += 1
+                        ref = actor.run.remote(fn, tasks[i])
+                        q.append((ref, i))
+                        owner[ref] = key
+                (ref,), _ = ray.wait(list(owner), num_returns=1)
+                key = owner.pop(ref)
+                actor, q = queues[key]
+                i = next(j for r, j in q if r == ref)
                 try:
                     value = ray.get(ref)
                 except ray.exceptions.RayActorError as exc:
-                    free.append(worker_cls.remote(setup))  # replace the lost actor
-                    yield from st.failed(i, f"worker lost: {_error_text(exc)}", todo)
+                    spawn = lambda: worker_cls.remote(setup)  # noqa: E731
+                    yield from self._lost(st, queues, owner, key, exc, todo, spawn)
                     continue
                 except ray.exceptions.RayTaskError as exc:
-                    free.append(actor)
+                    q.remove((ref, i))
                     yield from st.failed(i, _error_text(exc.cause or exc), todo)
                     continue
-                free.append(actor)
+                q.remove((ref, i))
                 yield from st.ok(i, value)
         finally:
             st.bar.close()
-            for actor in free + [a for _, a in running.values()]:
+            for actor, _ in queues.values():
                 try:
                     ray.kill(actor)
                 except Exception:  # already gone
                     continue
+
+    def _lost(
+        self,
+        st: _Run[T, R],
+        queues: dict[int, tuple[Any, deque[tuple[Any, int]]]],
+        owner: dict[Any, int],
+        key: int,
+        exc: BaseException,
+        todo: deque[int],
+        spawn: Callable[[], Any],
+    ) -> Iterator[TaskResult[T, R]]:
+        """An actor died: results it finished still count, the task it was running is charged
+        an attempt, the ones queued behind it go back uncharged; a new actor replaces it."""
+        ray = self._ray
+        _, q = queues.pop(key)
+        charged = False
+        requeue: list[int] = []
+        for ref, i in q:
+            owner.pop(ref, None)
+            value: Any = None
+            finished = False
+            try:
+                if ray.wait([ref], timeout=0)[0]:
+                    value, finished = ray.get(ref), True
+            except Exception:  # the actor's death, or the task's own error: not finished
+                finished = False
+            if finished:
+                yield from st.ok(i, cast(R, value))
+            elif not charged:
+                charged = True
+                yield from st.failed(i, f"worker lost: {_error_text(exc)}", todo)
+            else:
+                st.attempts[i] -= 1
+                requeue.append(i)
+        todo.extendleft(reversed(requeue))
+        a = spawn()
+        queues[id(a)] = (a, deque())
 
 
 class _RayWorker:

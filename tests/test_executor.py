@@ -117,6 +117,8 @@ def test_ray_gives_the_same_results_and_survives_a_lost_actor() -> None:
         assert [res[i].value[:2] for i in ok] == [local[i].value[:2] for i in ok]
         assert "ValueError: task 5 is bad" in (res[5].error or "") and res[5].attempts == 3
         assert "worker lost" in (res[7].error or "") and res[7].attempts == 3
+        # tasks queued behind the one that killed its actor are not charged an attempt
+        assert [res[i].attempts for i in ok] == [1] * len(ok)
         assert ray.is_initialized()
     finally:
         ex.close()
