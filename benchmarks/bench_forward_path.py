@@ -20,10 +20,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 import numpy as np
 from _stats import machine, summary_us, table, timeit_ns
 
-from rta_sdk import Arbiter, Observation
+from rta_sdk import Arbiter, Observation, nominal_av_features
 from rta_sdk.config import config_from_mapping
 from rta_sdk.records import RecordWriter
-from rta_sdk.testing import nominal_av_features
 from rta_sdk.types import Assessment, Verdict
 
 BASE = nominal_av_features()
@@ -63,7 +62,7 @@ def planning_case(n: int, planning: bool) -> dict[str, float]:
     """DS arbiter; the forward path is timed alone (step() minus the planning slice)."""
     cfg = config_from_mapping({
             "surrogate": {"kind": "table"},
-            "planning": {"max_iterations": 10**9, "budget_ms": 1e9, "slice_ms": 2.0},
+            "planning": {"max_iterations": 10**9, "budget_ms": 60_000.0, "slice_ms": 2.0},
         }
     )
     a = Arbiter(cfg)

@@ -56,8 +56,8 @@ def drive(kernel: str, steps: int, iterations: int, trace: bool) -> list[dict[st
     planning = {
         "kernel": "python" if kernel.startswith("python") else kernel,
         "max_iterations": iterations,
-        "budget_ms": 1e9,
-        "slice_ms": 1e9,
+        "budget_ms": 60_000.0,  # the config ceiling: iterations bound the search
+        "slice_ms": 60_000.0,
     }
     if unbounded:
         planning["max_score_cells"] = 10**9

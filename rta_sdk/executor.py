@@ -18,6 +18,7 @@ error: never silently dropped. Progress shows as a tqdm bar on stderr when tqdm 
 
 from __future__ import annotations
 
+import os
 import sys
 import traceback
 from collections import deque
@@ -247,7 +248,7 @@ class RayExecutor:
     ) -> None:
         if workers is not None and workers < 1:
             raise ConfigError(f"workers: must be >= 1, got {workers}")
-        self.address = address
+        self.address = address = ray_address(address)
         self.max_attempts = _attempts(max_attempts)
         self._ray: Any = cast(Any, require("ray", "ray"))
         self._started = False
@@ -364,6 +365,12 @@ class RayExecutor:
         queues[id(a)] = (a, deque())
 
 
+def ray_address(address: str | None) -> str | None:
+    """The cluster to join: ``address``, else ``$RAY_ADDRESS`` (set by ``ray job submit`` and
+    by ``ray start``'s instructions), else ``None`` (a private local cluster)."""
+    return address or os.environ.get("RAY_ADDRESS") or None
+
+
 class _RayWorker:
     """A Ray actor: ``setup`` once (models into module state), then tasks."""
 
@@ -399,7 +406,10 @@ def add_executor_arguments(
 ) -> None:
     """``--executor``, ``--workers``, ``--address`` and ``--retries`` for a campaign command."""
     parser.add_argument(
-        "--executor", default="local", choices=KINDS, help="where tasks run (ray: extra 'ray')"
+        "--executor",
+        default=os.environ.get("RTA_EXECUTOR", "local"),
+        choices=KINDS,
+        help="where tasks run (ray: extra 'ray'); default $RTA_EXECUTOR, else local",
     )
     parser.add_argument(
         *workers_flags,
@@ -411,7 +421,8 @@ def add_executor_arguments(
     parser.add_argument(
         "--address",
         default=None,
-        help="ray: an existing cluster ('auto', 'ray://host:10001'); default: a private local one",
+        help="ray: an existing cluster ('auto', 'ray://host:10001'); default $RAY_ADDRESS, "
+        "else a private local one",
     )
     parser.add_argument(
         "--retries", type=int, default=2, help="times a failed or lost task is tried again"
@@ -431,4 +442,5 @@ __all__ = [
     "add_executor_arguments",
     "executor_from_args",
     "make_executor",
+    "ray_address",
 ]

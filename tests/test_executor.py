@@ -123,3 +123,26 @@ def test_ray_gives_the_same_results_and_survives_a_lost_actor() -> None:
     finally:
         ex.close()
     assert not ray.is_initialized()
+
+
+def test_executor_and_cluster_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    import argparse
+
+    from rta_sdk.executor import add_executor_arguments, ray_address
+
+    monkeypatch.setenv("RTA_EXECUTOR", "inline")
+    p = argparse.ArgumentParser()
+    add_executor_arguments(p, default_workers=2)
+    assert p.parse_args([]).executor == "inline"
+    assert p.parse_args(["--executor", "local"]).executor == "local"
+    monkeypatch.setenv("RTA_EXECUTOR", "slurm")
+    p = argparse.ArgumentParser()
+    add_executor_arguments(p, default_workers=2)
+    args = p.parse_args([])
+    with pytest.raises(ConfigError, match=r"executor: 'slurm' is not allowed.*'local', 'ray'"):
+        make_executor(args.executor, args.workers)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert ray_address(None) is None
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:6379")  # what `ray job submit` sets
+    assert ray_address(None) == "127.0.0.1:6379"
+    assert ray_address("auto") == "auto"
