@@ -1,4 +1,6 @@
-"""OOD detector evaluation on the real CARLA frames (held-out blocks of the shipped split).
+"""OOD detector evaluation on the real CARLA frames (the model set's held-out frames).
+
+Scene-held-out figures (stretches the model never saw): benchmarks/eval_ood_scenes.py.
 
 False alarms per 1,000 nominal frames: the held-out frames (never used for training or
 calibration) and nominal variants of them (horizontal flip, shifts, brightness x0.9-1.1),
@@ -25,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from eval_camera_monitors import SHARED, box_blur
 
+from rta_sdk.artifacts import ModelSet
 from rta_sdk.monitors.image import load_image
 from rta_sdk.monitors.ood import OodConfig, OodDetector
 from rta_sdk.training.ood import split_indices
@@ -66,7 +69,11 @@ def main() -> None:
     args = ap.parse_args()
     files = sorted(glob.glob(str(Path(args.frames) / "*.png")))
     ims = [load_image(f) for f in files]
-    held = [ims[i] for i in split_indices(len(ims))["held_out"]]
+    # the model set's own held-out frames (the manifest's split; the block split before it)
+    split = ModelSet.locate(args.models).entry("ood").get("split")
+    names = set(split["held_out"]) if split else None
+    idx = split_indices(len(ims))["held_out"] if names is None else []
+    held = [ims[i] for i in idx] or [x for f, x in zip(files, ims) if Path(f).name in names]
     rng = np.random.default_rng(0)
     nominal = [nominal_variant(held[int(rng.integers(len(held)))], rng) for _ in range(1000)]
     configs = {

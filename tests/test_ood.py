@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import glob
 import json
 import math
 import shutil
@@ -69,10 +68,11 @@ def test_preprocess_shape_and_errors() -> None:
 
 def test_real_frames_nominal_quiet_other_domain_alarms(shared_data) -> None:
     from rta_sdk.monitors.image import load_image
+
     from rta_sdk.training.ood import split_indices
 
-    files = sorted(glob.glob(str(shared_data / "dynamic-simplex" / "camera" / "*.png")))
-    held = [load_image(files[i]) for i in split_indices(len(files))["held_out"]]
+    files = sorted((shared_data / "dynamic-simplex" / "camera").glob("*.png"))
+    held = [load_image(str(files[i])) for i in split_indices(len(files))["held_out"]]
     det = OodDetector(component="camera_center_failed")
     verdicts = [det.assess(x, float(i)).verdict for i, x in enumerate(held)]
     assert Verdict.CRITICAL not in verdicts  # held-out nominal frames: no alarm
@@ -92,8 +92,11 @@ def test_training_pipeline_is_deterministic(tmp_path) -> None:
     frames.mkdir()
     for i in range(100):
         Image.fromarray(textured(i)).save(frames / f"{i:04d}.png")
-    a = train_ood(frames, tmp_path / "a", epochs=2, seed=1)
-    b = train_ood(frames, tmp_path / "b", epochs=2, seed=1)
-    assert a["sha256"] == b["sha256"] and len(a["split"]["held_out"]) == 20
+    a = train_ood(frames, tmp_path / "a", epochs=2, seed=1).entry
+    b = train_ood(frames, tmp_path / "b", epochs=2, seed=1).entry
+    assert a["sha256"] == b["sha256"] and len(a["split"]["held_out"]) == 15
+    assert json.loads((tmp_path / "a" / "ood_calibration.json").read_text()) == json.loads(
+        (tmp_path / "b" / "ood_calibration.json").read_text()
+    )
     det = OodDetector(tmp_path / "a")
     assert det.update(textured(7)).p_values.shape == (10,)

@@ -13,6 +13,16 @@ Detectors on M:
 - stateful CUSUM (Cai):  S = max(0, S + log M - sigma); alarm when S > tau (sigma 10, tau 14),
   then S resets;
 - stateless threshold:   alarm when M > threshold (the paper: 100; the authors' code: 1e4).
+
+A CUSUM with forgetting (``cusum_forget`` lambda < 1: S = max(0, lambda S + log M - sigma))
+bounds what a long run of mildly unusual frames can add up to, while one strongly shifted
+frame still alarms at once.
+
+The calibration file names its score: ``"mse"`` (the reconstruction error, the paper),
+``"relative"`` (the error divided by the frame's own fine-detail energy, see
+:func:`frame_complexity`, so that a busy scene is not unusual only for being busy) or
+``"coarse"`` (the error between 8 x 8 block means of frame and reconstruction, the graph's
+``coarse_scores`` output: the layout of the scene, not the detail a VAE never reconstructs).
 """
 
 from __future__ import annotations
@@ -26,7 +36,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..artifacts import ModelSet
-from ..errors import ModelLoadError
+from ..errors import ConfigError, ModelLoadError
 from ..types import Assessment, Verdict
 from .image import MAX_FRAME_PIXELS
 
@@ -47,6 +57,11 @@ def power_martingale(p: np.ndarray, eps: float = 0.5) -> float:
     return float(np.prod(eps * np.clip(p, 1e-12, 1.0) ** (eps - 1.0)))
 
 
+SCORE_KINDS = ("mse", "relative", "coarse")
+# added to the complexity in the relative score: a flat (black, grey) frame does not divide by 0
+RELATIVE_FLOOR = 1e-4
+
+
 @dataclass(frozen=True, slots=True)
 class OodConfig:
     n_samples: int = 10
@@ -59,8 +74,20 @@ class OodConfig:
     detector: Literal["cusum", "threshold"] = "cusum"
     cusum_sigma: float = 10.0
     cusum_tau: float = 14.0
+    # lambda in S = max(0, lambda S + log M - sigma); 1 is Cai and Koutsoukos' CUSUM
+    cusum_forget: float = 1.0
     threshold: float = 100.0  # the paper; the authors' code: 1e4
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_samples < 1:
+            raise ConfigError(f"ood n_samples = {self.n_samples}: need at least 1")
+        if not 0.0 < self.cusum_forget <= 1.0:
+            raise ConfigError(f"ood cusum_forget = {self.cusum_forget}: must be in (0, 1]")
+        if not 0.0 < self.power_eps < 1.0:
+            raise ConfigError(f"ood power_eps = {self.power_eps}: must be in (0, 1)")
+        if self.cusum_tau <= 0 or self.threshold <= 0:
+            raise ConfigError("ood cusum_tau and threshold must be > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +96,65 @@ class OodStep:
     martingale: float
     cusum: float
     alarm: bool
+
+
+def frame_complexity(x: np.ndarray) -> float:
+    """Fine-detail energy of a preprocessed frame (1 x 3 x h x w): the mean squared difference
+    to its 4 x 4 block average. A VAE reconstructs blurry, so its error grows with this."""
+    _, c, h, w = x.shape
+    hb, wb = h // 4, w // 4
+    a = x[:, :, : hb * 4, : wb * 4].reshape(c, hb, 4, wb, 4)
+    return float(((a - a.mean(axis=(2, 4), keepdims=True)) ** 2).mean())
+
+
+def relative_scores(scores: np.ndarray, complexity: float) -> np.ndarray:
+    out: np.ndarray = scores / (complexity + RELATIVE_FLOOR)
+    return out
+
+
+class ConformalCusum:
+    """p-values against sorted calibration scores, a martingale per frame, CUSUM or threshold.
+
+    The state of a stream (S) lives here; :class:`OodDetector` adds the model in front.
+    """
+
+    __slots__ = ("_s", "calibration", "cfg")
+
+    def __init__(self, calibration: np.ndarray, cfg: OodConfig) -> None:
+        self.calibration = np.sort(np.asarray(calibration, dtype=np.float64).ravel())
+        self.cfg = cfg
+        self._s = 0.0
+
+    def reset(self) -> None:
+        self._s = 0.0
+
+    def p_values(self, scores: np.ndarray) -> np.ndarray:
+        cal = self.calibration
+        n = len(cal)
+        ge = n - np.searchsorted(cal, scores, side="left")  # calibration scores >= s
+        upper = (ge + 1.0) / (n + 1.0)
+        if self.cfg.tail == "upper":
+            return upper
+        le = np.searchsorted(cal, scores, side="right")  # calibration scores <= s
+        lower = (le + 1.0) / (n + 1.0)
+        out: np.ndarray = np.minimum(1.0, 2.0 * np.minimum(upper, lower))
+        return out
+
+    def step(self, scores: np.ndarray) -> OodStep:
+        p = self.p_values(scores)
+        cfg = self.cfg
+        m = smm(p) if cfg.martingale == "smm" else power_martingale(p, cfg.power_eps)
+        if cfg.detector == "cusum":
+            log_m = math.log(max(m, 1e-300))
+            self._s = max(0.0, cfg.cusum_forget * self._s + log_m - cfg.cusum_sigma)
+            alarm = self._s > cfg.cusum_tau
+            s_out = self._s
+            if alarm:
+                self._s = 0.0
+        else:
+            alarm = m > cfg.threshold
+            s_out = 0.0
+        return OodStep(p, m, s_out, alarm)
 
 
 def preprocess(frame: Any, shape: tuple[int, int]) -> np.ndarray:
@@ -104,7 +190,8 @@ class OodDetector:
         try:
             self._sess = models.session(spec)
             calib = json.loads(models.read_entry(spec["calibration"]).decode("utf-8"))
-            self.calibration = np.sort(np.asarray(calib["scores"], dtype=np.float64).ravel())
+            calibration = np.asarray(calib["scores"], dtype=np.float64).ravel()
+            self.score_kind = str(calib.get("score", "mse"))  # older sets: the plain error
             self.shape = (int(spec["input_hw"][0]), int(spec["input_hw"][1]))
             self.latent = int(spec["latent"])
         except ModelLoadError:
@@ -113,10 +200,22 @@ class OodDetector:
             raise ModelLoadError(
                 f"{models.label}: malformed 'ood' manifest entry ({type(exc).__name__}: {exc})"
             ) from exc
-        if self.calibration.size == 0 or not np.isfinite(self.calibration).all():
+        if calibration.size == 0 or not np.isfinite(calibration).all():
             raise ModelLoadError(f"{models.label}: OOD calibration scores empty or not finite")
+        if self.score_kind not in SCORE_KINDS:
+            raise ModelLoadError(
+                f"{models.label}: OOD calibration score {self.score_kind!r} unknown "
+                f"(known: {', '.join(SCORE_KINDS)})"
+            )
+        self._output = "coarse_scores" if self.score_kind == "coarse" else "scores"
+        outputs = {o.name for o in self._sess.get_outputs()}
+        if self._output not in outputs:
+            raise ModelLoadError(
+                f"{models.label}: the OOD graph has no {self._output!r} output, which its "
+                f"calibration ({self.score_kind!r} scores) needs"
+            )
+        self._conformal = ConformalCusum(calibration, self.cfg)
         self._rng = np.random.default_rng(self.cfg.seed)
-        self._s = 0.0
         self.digest = str(spec["sha256"])
 
     @classmethod
@@ -130,42 +229,27 @@ class OodDetector:
         """From config options: a models folder or shipped set, and :class:`OodConfig` fields."""
         return cls(models_dir, OodConfig(**options), component, model_set)
 
+    @property
+    def calibration(self) -> np.ndarray:
+        return self._conformal.calibration
+
     def reset(self) -> None:
-        self._s = 0.0
+        self._conformal.reset()
         self._rng = np.random.default_rng(self.cfg.seed)
 
     def scores(self, frame: Any) -> np.ndarray:
+        """The frame's nonconformity scores, one per sample, of the calibration's kind."""
         x = preprocess(frame, self.shape)
         eps = self._rng.standard_normal((self.cfg.n_samples, self.latent)).astype(np.float32)
-        (s,) = self._sess.run(["scores"], {"image": x, "noise": eps})
-        return np.asarray(s, dtype=np.float64).ravel()
+        (s,) = self._sess.run([self._output], {"image": x, "noise": eps})
+        raw = np.asarray(s, dtype=np.float64).ravel()
+        return relative_scores(raw, frame_complexity(x)) if self.score_kind == "relative" else raw
 
     def p_values(self, scores: np.ndarray) -> np.ndarray:
-        cal = self.calibration
-        n = len(cal)
-        ge = n - np.searchsorted(cal, scores, side="left")  # calibration scores >= s
-        upper = (ge + 1.0) / (n + 1.0)
-        if self.cfg.tail == "upper":
-            return upper
-        le = np.searchsorted(cal, scores, side="right")  # calibration scores <= s
-        lower = (le + 1.0) / (n + 1.0)
-        out: np.ndarray = np.minimum(1.0, 2.0 * np.minimum(upper, lower))
-        return out
+        return self._conformal.p_values(scores)
 
     def update(self, frame: Any) -> OodStep:
-        p = self.p_values(self.scores(frame))
-        cfg = self.cfg
-        m = smm(p) if cfg.martingale == "smm" else power_martingale(p, cfg.power_eps)
-        if cfg.detector == "cusum":
-            self._s = max(0.0, self._s + math.log(max(m, 1e-300)) - cfg.cusum_sigma)
-            alarm = self._s > cfg.cusum_tau
-            s_out = self._s
-            if alarm:
-                self._s = 0.0
-        else:
-            alarm = m > cfg.threshold
-            s_out = 0.0
-        return OodStep(p, m, s_out, alarm)
+        return self._conformal.step(self.scores(frame))
 
     def assess(self, sample: Any, now_s: float) -> Assessment:
         st = self.update(sample)

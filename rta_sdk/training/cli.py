@@ -74,7 +74,7 @@ def _cmd_all(args: argparse.Namespace) -> int:
         from .ood import train_ood
 
         bar = _bar(300, "OOD VAE")
-        entry = train_ood(
+        res = train_ood(
             frames,
             args.out,
             seed=args.seed,
@@ -82,7 +82,7 @@ def _cmd_all(args: argparse.Namespace) -> int:
         )
         if bar is not None:
             bar.close()
-        print(f"wrote {args.out}/{entry['file']} and its calibration scores")
+        print(f"wrote {args.out}/{res.entry['file']} and its calibration scores")
     return rc
 
 
