@@ -26,6 +26,32 @@ def add_parser(sub: Any) -> None:
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--folds", type=int, default=5)
     a.set_defaults(func=_cmd_all)
+    o = tsub.add_parser(
+        "ood",
+        help="train and calibrate the OOD detector on your camera's frames (extra: train)",
+        description="Train the OOD VAE on nominal frames, export it to ONNX under a manifest, "
+        "calibrate it and write a calibration report. Without --calib-frames the frames (in "
+        "name order) are cut into contiguous stretches by --roles (T train, C calibrate, "
+        "H hold out); with it, every frame trains and the calibration folder's last quarter "
+        "is held out. Use the result with `rta monitor ood --models OUT`.",
+    )
+    o.add_argument("--frames", required=True, help="folder of nominal .png frames, one drive")
+    o.add_argument("--calib-frames", default=None, help="folder of other nominal frames")
+    o.add_argument("--out", required=True, help="model set folder to write")
+    o.add_argument("--epochs", type=int, default=300)
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--input-hw", default="72x128", help="model input, HxW, multiples of 8")
+    o.add_argument(
+        "--roles",
+        default=None,
+        help="one letter per stretch: T train, C calibrate, H hold out, - unused "
+        "(default: the shipped recipe, TTTTCCT-HHH-TTTTCCTT, needs >= 20 frames)",
+    )
+    o.add_argument("--guard", type=int, default=None, help="frames dropped between roles")
+    o.add_argument("--augment", choices=("none", "nominal", "strong"), default=None)
+    o.add_argument("--calib-copies", type=int, default=None, help="augmented copies per frame")
+    o.add_argument("--score", choices=("mse", "relative", "coarse"), default=None)
+    o.set_defaults(func=_cmd_ood)
     e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
     e.add_argument("--data", required=True)
     e.add_argument("--models", default=None, help="models directory (default: shipped)")
@@ -84,6 +110,69 @@ def _cmd_all(args: argparse.Namespace) -> int:
             bar.close()
         print(f"wrote {args.out}/{res.entry['file']} and its calibration scores")
     return rc
+
+
+def _parse_hw(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--input-hw {text!r}: expected HxW, for example 72x128") from None
+    return h, w
+
+
+def _cmd_ood(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from .ood import OodRecipe, train_ood
+    from .ood_report import calibration_report, format_report, write_report
+
+    try:
+        fields: dict[str, Any] = {
+            "epochs": args.epochs,
+            "seed": args.seed,
+            "input_hw": _parse_hw(args.input_hw),
+        }
+        for name in ("roles", "guard", "augment", "calib_copies", "score"):
+            if getattr(args, name) is not None:
+                fields[name] = getattr(args, name)
+        recipe = replace(OodRecipe(), **fields)
+    except ValueError as exc:
+        print(f"rta train ood: {exc}", file=sys.stderr)
+        return 2
+    pairs: list[tuple[str, object]] = [("--frames", args.frames)]
+    if args.calib_frames:
+        pairs.append(("--calib-frames", args.calib_frames))
+    pairs += [("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed)]
+    pairs += [("--input-hw", args.input_hw)]
+    bar = _bar(recipe.epochs, "OOD VAE")
+
+    def progress(ep: int, loss: float) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"loss {loss:.1f}")
+            bar.update(1)
+
+    try:
+        res = train_ood(
+            args.frames,
+            args.out,
+            calib_dir=args.calib_frames,
+            recipe=recipe,
+            progress=progress,
+            command=_command("ood", *pairs),
+        )
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"rta train ood: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if bar is not None:
+            bar.close()
+    rep = calibration_report(res)
+    print(f"wrote {args.out}/{res.entry['file']}, ood_calibration.json and manifest.json")
+    print(format_report(rep))
+    for msg in write_report(rep, res, args.out):
+        print(msg)
+    print(f"use it: rta monitor ood --models {shlex.quote(str(args.out))} FRAMES...")
+    return 0
 
 
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
