@@ -34,7 +34,9 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 KINDS = ("local", "ray", "inline")
-RAY_DEPTH = 2  # tasks queued at a Ray actor at once (one running, one waiting)
+RAY_DEPTH = 2  # chunks queued at a Ray actor at once (one running, one waiting)
+RAY_CHUNK_MAX = 16  # tasks per Ray call at most
+RAY_LOST_WAIT_S = 10.0  # how long a dead actor's pending results may take to resolve
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,11 +287,12 @@ class RayExecutor:
         worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
         st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
         todo = deque(range(len(tasks)))
+        solo: set[int] = set()  # tasks that were on a lost actor: sent alone from now on
         n_actors = max(1, min(self.workers, len(tasks)))
-        # each actor holds up to RAY_DEPTH tasks: the next one is queued at the actor while
-        # the current one runs, so the driver's round trip is not idle time on the worker.
-        # An actor runs its tasks in submission order: the oldest pending one is running.
-        queues: dict[int, tuple[Any, deque[tuple[Any, int]]]] = {}
+        size = chunk_size(len(tasks), n_actors)
+        # each actor holds up to RAY_DEPTH chunks: the next one waits at the actor while the
+        # current one runs, so the driver's round trip is not idle time on the worker
+        queues: dict[int, tuple[Any, deque[tuple[Any, list[int]]]]] = {}
         for _ in range(n_actors):
             a = worker_cls.remote(setup)
             queues[id(a)] = (a, deque())
@@ -298,27 +301,31 @@ class RayExecutor:
             while todo or owner:
                 for key, (actor, q) in list(queues.items()):
                     while todo and len(q) < RAY_DEPTH:
-                        i = todo.popleft()
-                        st.attempts[i] += 1
-                        ref = actor.run.remote(fn, tasks[i])
-                        q.append((ref, i))
+                        if q and (todo[0] in solo or any(c[0] in solo for _, c in q)):
+                            break  # a suspect runs alone on its actor: its death is its own
+                        chunk = _next_chunk(todo, solo, size)
+                        for i in chunk:
+                            st.attempts[i] += 1
+                        ref = actor.run.remote(fn, [tasks[i] for i in chunk])
+                        q.append((ref, chunk))
                         owner[ref] = key
                 (ref,), _ = ray.wait(list(owner), num_returns=1)
                 key = owner.pop(ref)
                 actor, q = queues[key]
-                i = next(j for r, j in q if r == ref)
+                chunk = next(c for r, c in q if r == ref)
                 try:
-                    value = ray.get(ref)
+                    outcomes = ray.get(ref)
                 except ray.exceptions.RayActorError as exc:
                     spawn = lambda: worker_cls.remote(setup)  # noqa: E731
-                    yield from self._lost(st, queues, owner, key, exc, todo, spawn)
+                    yield from self._lost(st, queues, owner, key, exc, todo, solo, spawn)
                     continue
-                except ray.exceptions.RayTaskError as exc:
-                    q.remove((ref, i))
-                    yield from st.failed(i, _error_text(exc.cause or exc), todo)
+                except ray.exceptions.RayTaskError as exc:  # the chunk runner itself failed
+                    q.remove((ref, chunk))
+                    for i in chunk:
+                        yield from st.failed(i, _error_text(exc.cause or exc), todo)
                     continue
-                q.remove((ref, i))
-                yield from st.ok(i, value)
+                q.remove((ref, chunk))
+                yield from _outcomes(st, chunk, outcomes, todo)
         finally:
             st.bar.close()
             for actor, _ in queues.values():
@@ -330,39 +337,74 @@ class RayExecutor:
     def _lost(
         self,
         st: _Run[T, R],
-        queues: dict[int, tuple[Any, deque[tuple[Any, int]]]],
+        queues: dict[int, tuple[Any, deque[tuple[Any, list[int]]]]],
         owner: dict[Any, int],
         key: int,
         exc: BaseException,
         todo: deque[int],
+        solo: set[int],
         spawn: Callable[[], Any],
     ) -> Iterator[TaskResult[T, R]]:
-        """An actor died: results it finished still count, the task it was running is charged
-        an attempt, the ones queued behind it go back uncharged; a new actor replaces it."""
+        """An actor died: chunks it finished still count. Which of its unfinished tasks killed
+        it is unknown (even a finished task's reply can die with it), so they go back
+        uncharged as suspects, each to run alone on an actor; a suspect that dies alone is
+        charged the attempt. A new actor replaces the dead one."""
         ray = self._ray
         _, q = queues.pop(key)
-        charged = False
-        requeue: list[int] = []
-        for ref, i in q:
+        unfinished: list[list[int]] = []
+        for ref, chunk in q:
             owner.pop(ref, None)
-            value: Any = None
-            finished = False
+            outcomes: Any = None
             try:
-                if ray.wait([ref], timeout=0)[0]:
-                    value, finished = ray.get(ref), True
-            except Exception:  # the actor's death, or the task's own error: not finished
-                finished = False
-            if finished:
-                yield from st.ok(i, cast(R, value))
-            elif not charged:
-                charged = True
-                yield from st.failed(i, f"worker lost: {_error_text(exc)}", todo)
+                # every ref of a dead actor resolves soon, to its result (it finished before
+                # the death: its result may still be on its way) or to the death's error
+                if ray.wait([ref], timeout=RAY_LOST_WAIT_S)[0]:
+                    outcomes = ray.get(ref)
+            except Exception:  # the actor's death, or a reply lost with it: not finished
+                outcomes = None
+            if outcomes is not None:
+                yield from _outcomes(st, chunk, outcomes, todo)
             else:
-                st.attempts[i] -= 1
-                requeue.append(i)
+                unfinished.append(chunk)
+        requeue: list[int] = []
+        if len(unfinished) == 1 and len(unfinished[0]) == 1 and unfinished[0][0] in solo:
+            # a suspect alone on its actor: the death is its own
+            yield from st.failed(unfinished[0][0], f"worker lost: {_error_text(exc)}", todo)
+        else:
+            for chunk in unfinished:
+                for i in chunk:
+                    st.attempts[i] -= 1
+                    solo.add(i)
+                    requeue.append(i)
         todo.extendleft(reversed(requeue))
         a = spawn()
         queues[id(a)] = (a, deque())
+
+
+def chunk_size(n_tasks: int, workers: int) -> int:
+    """Tasks per Ray call: about eight chunks per worker (load balance), at most 16 tasks (a
+    lost actor costs at most that much work), at least one."""
+    return max(1, min(RAY_CHUNK_MAX, -(-n_tasks // (8 * max(1, workers)))))
+
+
+def _next_chunk(todo: deque[int], solo: set[int], size: int) -> list[int]:
+    first = todo.popleft()
+    chunk = [first]
+    if first in solo:
+        return chunk
+    while todo and len(chunk) < size and todo[0] not in solo:
+        chunk.append(todo.popleft())
+    return chunk
+
+
+def _outcomes(
+    st: _Run[T, R], chunk: list[int], outcomes: Any, todo: deque[int]
+) -> Iterator[TaskResult[T, R]]:
+    for i, (ok, value) in zip(chunk, outcomes):
+        if ok:
+            yield from st.ok(i, cast(R, value))
+        else:
+            yield from st.failed(i, str(value), todo)
 
 
 def ray_address(address: str | None) -> str | None:
@@ -378,8 +420,15 @@ class _RayWorker:
         if setup is not None:
             setup()
 
-    def run(self, fn: Callable[[Any], Any], task: Any) -> Any:
-        return fn(task)
+    def run(self, fn: Callable[[Any], Any], chunk: list[Any]) -> list[tuple[bool, Any]]:
+        """Each task's (True, value) or (False, error text): one task's error stays its own."""
+        out: list[tuple[bool, Any]] = []
+        for task in chunk:
+            try:
+                out.append((True, fn(task)))
+            except Exception as exc:
+                out.append((False, _error_text(exc)))
+        return out
 
 
 def _attempts(n: int) -> int:
@@ -440,6 +489,7 @@ __all__ = [
     "RayExecutor",
     "TaskResult",
     "add_executor_arguments",
+    "chunk_size",
     "executor_from_args",
     "make_executor",
     "ray_address",

@@ -13,6 +13,7 @@ from rta_sdk.executor import (
     InlineExecutor,
     LocalExecutor,
     TaskResult,
+    chunk_size,
     make_executor,
 )
 
@@ -119,10 +120,34 @@ def test_ray_gives_the_same_results_and_survives_a_lost_actor() -> None:
         assert "worker lost" in (res[7].error or "") and res[7].attempts == 3
         # tasks queued behind the one that killed its actor are not charged an attempt
         assert [res[i].attempts for i in ok] == [1] * len(ok)
+        # many tasks: several per Ray call; a killer inside a chunk is found and charged
+        # alone, its chunk-mates complete without an attempt charged
+        many = [(n, {37: "die", 60: "raise"}.get(n, "ok")) for n in range(100)]
+        assert chunk_size(len(many), 2) > 1
+        res = list(ex.run(square, many, setup=setup))
+        assert [r.index for r in res] == list(range(100))
+        assert "worker lost" in (res[37].error or "") and res[37].attempts == 3
+        assert "ValueError: task 60 is bad" in (res[60].error or "") and res[60].attempts == 3
+        good = [r for r in res if r.index not in (37, 60)]
+        assert all(r.ok and r.attempts == 1 and r.value[:2] == (r.index, r.index**2) for r in good)
         assert ray.is_initialized()
     finally:
         ex.close()
     assert not ray.is_initialized()
+
+
+def test_ray_chunks_balance_the_workers_and_isolate_suspects() -> None:
+    from collections import deque
+
+    from rta_sdk.executor import RAY_CHUNK_MAX, _next_chunk
+
+    assert chunk_size(12, 2) == 1 and chunk_size(200, 2) == 13 and chunk_size(10**6, 8) == 16
+    assert chunk_size(0, 2) == 1 and RAY_CHUNK_MAX == 16
+    todo = deque(range(10))
+    assert _next_chunk(todo, {4}, 3) == [0, 1, 2]
+    assert _next_chunk(todo, {4}, 3) == [3]  # stops before a suspect
+    assert _next_chunk(todo, {4}, 3) == [4]  # a suspect goes alone
+    assert _next_chunk(todo, {4}, 3) == [5, 6, 7] and list(todo) == [8, 9]
 
 
 def test_executor_and_cluster_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
