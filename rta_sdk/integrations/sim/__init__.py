@@ -1,0 +1,1 @@
+"""Closed-loop driving testbed on highway-env (extra ``sim``). See docs/sim.md."""

@@ -1,0 +1,228 @@
+"""Rule-based drivers on kinematics: the safety controller and the expert the policy clones.
+
+Both use highway-env's behaviour models on the ego vehicle: IDM for the longitudinal command
+(``IDMVehicle.acceleration``) and MOBIL for lane changes (``IDMVehicle.mobil``), with their
+own parameters, plus two rules highway-env's IDM does not have: a curve speed (the highest
+speed from which the curvature ahead is taken at a lateral acceleration limit) and yielding
+at junctions (a vehicle whose predicted path meets the ego's within a time window makes the
+ego stop before the conflict point). The parameters make the difference:
+
+- the **safety controller** (``SAFETY``) is slow and careful: 73 % of the speed limit, a
+  1.8 s time gap, gentle curves, long gaps at junctions, polite lane changes. It perceives
+  through radar-like kinematics (positions and velocities of the road users, as highway-env
+  holds them), so the camera's faults do not reach it;
+- the **expert** (``EXPERT``) is fast and assertive: the speed limit, a 0.7 s time gap,
+  hard curves, short gaps, eager overtaking. It is privileged (ground truth) and only used to
+  produce the demonstrations the learned policy is cloned from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .scenarios import (
+    JunctionGap,
+    SegmentWorld,
+    curve_speed,
+    he,
+    idm_stop_accel,
+    junction_stop,
+)
+from .schema import PRIORITY, ROAD_INTERSECTION, ROAD_ROUNDABOUT
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A low-level command: longitudinal acceleration and a lane-change request."""
+
+    accel_mps2: float
+    lane_change: int = 0  # -1 left, 0 keep, +1 right (highway-env's lane index order)
+
+
+@dataclass(frozen=True, slots=True)
+class DriverParams:
+    name: str
+    speed_factor: float  # desired speed / the lane's speed limit
+    accel_mps2: float  # IDM a (comfortable acceleration)
+    decel_mps2: float  # IDM b (comfortable deceleration, positive)
+    time_gap_s: float  # IDM T
+    jam_gap_m: float  # IDM s0 (front bumper to rear bumper, plus a car length in highway-env)
+    max_brake_mps2: float  # most braking the controller commands
+    lat_acc_mps2: float  # curve speed: a_lat limit
+    politeness: float  # MOBIL p
+    lane_change_gain_mps2: float  # MOBIL a_th
+    lane_change_max_imposed_mps2: float  # MOBIL b_safe
+    lane_change_delay_s: float
+    junction_horizon_s: float  # how far ahead in time conflicts are looked for
+    junction_window_s: float  # a conflict: the other car within this time of the ego's passage
+    junction_radius_m: float  # and within this distance of the ego's path
+    lane_changes: bool = True
+
+
+SAFETY = DriverParams(
+    name="idm",
+    speed_factor=0.73,
+    accel_mps2=1.5,
+    decel_mps2=3.0,
+    time_gap_s=1.8,
+    jam_gap_m=10.0,
+    max_brake_mps2=8.0,
+    lat_acc_mps2=2.5,
+    politeness=0.5,
+    lane_change_gain_mps2=0.6,
+    lane_change_max_imposed_mps2=1.0,
+    lane_change_delay_s=2.0,
+    junction_horizon_s=6.0,
+    junction_window_s=1.7,
+    junction_radius_m=5.0,
+)
+
+EXPERT = DriverParams(
+    name="expert",
+    speed_factor=1.0,
+    accel_mps2=3.0,
+    decel_mps2=5.0,
+    time_gap_s=0.7,
+    jam_gap_m=7.0,
+    max_brake_mps2=8.0,
+    lat_acc_mps2=4.5,
+    politeness=0.0,
+    lane_change_gain_mps2=0.1,
+    lane_change_max_imposed_mps2=3.0,
+    lane_change_delay_s=0.7,
+    junction_horizon_s=3.5,
+    junction_window_s=0.9,
+    junction_radius_m=3.5,
+)
+
+
+class RuleDriver:
+    """IDM + MOBIL with curve speed and junction yielding, on the world's kinematics."""
+
+    __slots__ = ("_since_lc_s", "dt_s", "last_stop_m", "params")
+
+    def __init__(self, params: DriverParams, dt_s: float = 0.1) -> None:
+        self.params = params
+        self.dt_s = dt_s
+        self._since_lc_s = 0.0
+        self.last_stop_m = math.inf
+
+    def reset(self) -> None:
+        self._since_lc_s = 0.0
+        self.last_stop_m = math.inf
+
+    def desired_speed(self, world: SegmentWorld) -> float:
+        p = self.params
+        lane = world.ego.lane
+        limit = lane.speed_limit if lane is not None and lane.speed_limit else 20.0
+        v0 = p.speed_factor * float(limit)
+        s = world.start_s + world.progress_m
+        return min(v0, curve_speed(world.path, s, 60.0, p.lat_acc_mps2, p.decel_mps2))
+
+    def _configure(self, ego: Any, v0: float) -> None:
+        # highway-env's IDM and MOBIL read their parameters from the vehicle they act for
+        p = self.params
+        d = ego.__dict__
+        d["COMFORT_ACC_MAX"] = p.accel_mps2
+        d["COMFORT_ACC_MIN"] = -p.decel_mps2
+        d["TIME_WANTED"] = p.time_gap_s
+        d["DISTANCE_WANTED"] = p.jam_gap_m
+        d["DELTA"] = 4.0
+        d["POLITENESS"] = p.politeness
+        d["LANE_CHANGE_MIN_ACC_GAIN"] = p.lane_change_gain_mps2
+        d["LANE_CHANGE_MAX_BRAKING_IMPOSED"] = p.lane_change_max_imposed_mps2
+        ego.target_speed = v0
+
+    def command(self, world: SegmentWorld) -> Command:
+        m = he()
+        ego, road, p = world.ego, world.road, self.params
+        v0 = self.desired_speed(world)
+        self._configure(ego, v0)
+        front, rear = road.neighbour_vehicles(ego, ego.lane_index)
+        a = float(m.IDMVehicle.acceleration(ego, ego_vehicle=ego, front_vehicle=front,
+                                            rear_vehicle=rear))
+        tgt = ego.target_lane_index
+        if ego.lane_index != tgt and ego.lane_index[:2] == tgt[:2]:
+            # changing lanes: also respect the leader on the target lane (highway-env's
+            # distances are along the current lane, so only for a lane of the same road)
+            f2, r2 = road.neighbour_vehicles(ego, ego.target_lane_index)
+            a = min(a, float(m.IDMVehicle.acceleration(ego, ego_vehicle=ego, front_vehicle=f2,
+                                                       rear_vehicle=r2)))
+        stop = self.junction_stop_m(world)
+        self.last_stop_m = stop
+        if math.isfinite(stop):
+            a = min(a, self._idm_to_stop(ego.speed, v0, stop))
+        # lane changes on highways and merges only: in a ring or a junction box a change of
+        # lane puts the ego across the path of the cars that keep their lane
+        lanes_ok = p.lane_changes and int(world.labels["road_type"]) not in (
+            ROAD_ROUNDABOUT, ROAD_INTERSECTION)
+        lc = self._lane_change(world) if lanes_ok else 0
+        a = float(np.clip(a, -p.max_brake_mps2, p.accel_mps2 * 1.5))
+        # brake to a standstill, never into reverse (highway-env integrates negative speeds)
+        return Command(max(a, -max(float(ego.speed), 0.0) / self.dt_s), lc)
+
+    def _idm_to_stop(self, v: float, v0: float, gap_m: float) -> float:
+        p = self.params
+        return idm_stop_accel(v, v0, gap_m, p.accel_mps2, p.decel_mps2, p.time_gap_s,
+                              p.max_brake_mps2)
+
+    def _lane_change(self, world: SegmentWorld) -> int:
+        ego, road, p = world.ego, world.road, self.params
+        self._since_lc_s += self.dt_s
+        if ego.lane_index != ego.target_lane_index:
+            self._abort_if_blocked(world)
+            return 0
+        if self._since_lc_s < p.lane_change_delay_s:
+            return 0
+        if abs(ego.speed) < 1.0:
+            return 0
+        m = he()
+        for idx in road.network.side_lanes(ego.lane_index):
+            if not road.network.get_lane(idx).is_reachable_from(ego.position):
+                continue
+            if m.IDMVehicle.mobil(ego, idx):
+                self._since_lc_s = 0.0
+                return 1 if idx[2] > ego.lane_index[2] else -1
+        return 0
+
+    def _abort_if_blocked(self, world: SegmentWorld) -> None:
+        """Go back to the own lane if the target lane is taken beside the ego (someone
+        else moved into it: two cars changing into one gap is how lane changes crash)."""
+        ego, road = world.ego, world.road
+        tgt = ego.target_lane_index
+        if tgt[:2] != ego.lane_index[:2]:
+            return
+        front, rear = road.neighbour_vehicles(ego, tgt)
+        lane = road.network.get_lane(tgt)
+        s = lane.local_coordinates(ego.position)[0]
+        for v in (front, rear):
+            if v is None:
+                continue
+            gap = abs(lane.local_coordinates(v.position)[0] - s)
+            closing = (v is rear and v.speed > ego.speed) or (v is front and v.speed < ego.speed)
+            if gap < ego.LENGTH + 3.0 or (closing and gap < ego.LENGTH + 3.0 + 1.5 * abs(
+                    v.speed - ego.speed)):
+                ego.target_lane_index = ego.lane_index
+                return
+
+    def junction_stop_m(self, world: SegmentWorld) -> float:
+        """Distance [m] to the point where the ego must stop to let a conflicting vehicle
+        pass (inf: no conflict). Only in roundabouts and intersections."""
+        if int(world.labels["road_type"]) not in (ROAD_ROUNDABOUT, ROAD_INTERSECTION):
+            return math.inf
+        p = self.params
+        gap = JunctionGap(p.junction_horizon_s, p.junction_window_s, p.junction_radius_m,
+                          p.accel_mps2)
+        return junction_stop(
+            world.ego,
+            world.path,
+            world.start_s + world.progress_m,
+            world.road.vehicles,
+            world.family,
+            int(world.labels["right_of_way"]) == PRIORITY,
+            gap,
+        )
