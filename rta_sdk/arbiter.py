@@ -50,7 +50,6 @@ from .types import (
     Verdict,
 )
 
-
 FRESHNESS = "freshness"  # the input-freshness verdict's name in the monitor state
 
 

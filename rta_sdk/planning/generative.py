@@ -128,8 +128,43 @@ class ParametricGenerativeModels:
 
     @staticmethod
     def _from_parameters(p: dict[str, Any], label: str) -> ParametricGenerativeModels:
+        """The parameters of a model file; keys left out keep the documented defaults.
+
+        Per temporal feature (in schema order): ``weather_low``, ``weather_high`` (the walk is
+        clipped to them: a model set whose data stop short of a feature's full range keeps
+        the walk inside its domain) and ``weather_moves`` (1: the feature walks, 0: fixed).
+        """
+        d = ParametricGenerativeModels()
+
+        def floats(key: str, default: tuple[float, ...]) -> tuple[float, ...]:
+            if key not in p:
+                return default
+            vals = p[key]
+            if not isinstance(vals, list) or not vals:
+                raise ValueError(f"{key}: expected a non-empty list of numbers")
+            out = tuple(float(v) for v in vals)
+            if not all(math.isfinite(v) for v in out):
+                raise ValueError(f"{key}: not finite")
+            return out
+
+        low = floats("weather_low", d.weather_low)
+        high = floats("weather_high", d.weather_high)
+        if len(low) != len(high) or any(lo > hi for lo, hi in zip(low, high)):
+            raise ValueError("weather_low/weather_high: one value each per feature, low <= high")
+        moves = tuple(int(v) for v in p.get("weather_moves", d.weather_moves))
+        if any(m not in (0, 1) for m in moves):
+            raise ValueError("weather_moves: 0 (fixed) or 1 (walks) per feature")
+        t_lo = float(p.get("traffic_low", d.traffic_low))
+        t_hi = float(p.get("traffic_high", d.traffic_high))
+        if not t_lo <= t_hi:
+            raise ValueError("traffic_low must not exceed traffic_high")
         return ParametricGenerativeModels(
             weather_step_size=float(p.get("weather_step_size", 5.0)),
+            weather_low=low,
+            weather_high=high,
+            weather_moves=moves,
+            traffic_low=t_lo,
+            traffic_high=t_hi,
             weibull_shape=float(p.get("weibull_shape", 1.5)),
             weibull_scale_s=float(p.get("weibull_scale_s", 3.6e6)),
             alarm_base_rate_per_s=float(p.get("alarm_base_rate_per_s", 1.0 / 120.0)),

@@ -20,12 +20,23 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--folds", type=int, default=5)
     s.set_defaults(func=_cmd_train)
-    a = tsub.add_parser("all", help="rebuild every shipped model from the authors' data folder")
-    a.add_argument("--data-dir", required=True, help="shared/data/dynamic-simplex")
+    a = tsub.add_parser("all", help="rebuild every model of a set from its data folder")
+    a.add_argument("--data-dir", required=True,
+                   help="shared/data/dynamic-simplex, or the folder `rta sim collect` wrote")
     a.add_argument("--out", default="models")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--folds", type=int, default=5)
+    a.add_argument("--testbed", default="carla", choices=("carla", "highway"),
+                   help="carla: the authors' 17-column table (default); highway: a folder "
+                   "with schema.json and segments.csv from the highway-env testbed")
     a.set_defaults(func=_cmd_all)
+    p = tsub.add_parser("policy", help="behaviour-clone the testbed's driving policy (torch)")
+    p.add_argument("--data", required=True, nargs="+", help="demonstration .npz files")
+    p.add_argument("--out", required=True, help="the model set's folder")
+    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=_cmd_policy)
     e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
     e.add_argument("--data", required=True)
     e.add_argument("--models", default=None, help="models directory (default: shipped)")
@@ -49,7 +60,34 @@ def _bar(total: int, desc: str) -> Any:
     return tqdm(total=total, desc=desc, file=sys.stderr)
 
 
+def _cmd_policy(args: argparse.Namespace) -> int:
+    from .policy import train_policy, write_policy_entry
+
+    cmd = "rta train policy --data " + " ".join(shlex.quote(d) for d in args.data) + " " + \
+        " ".join(f"{f} {shlex.quote(str(v))}" for f, v in (
+            ("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed)))
+    bar = _bar(args.epochs, "policy")
+
+    def progress(ep: int, m: dict[str, float]) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"accel MAE {m['accel_mae']:.3f}")
+            bar.update(1)
+
+    entry = train_policy(args.data, args.out, epochs=args.epochs, seed=args.seed,
+                         threads=args.threads, command=cmd, progress=progress)
+    if bar is not None:
+        bar.close()
+    write_policy_entry(args.out, entry)
+    m = entry["metrics_validation"]
+    print(f"wrote {args.out}/{entry['file']} (validation: accel MAE {m['accel_mae']:.3f} m/s^2, "
+          f"baseline {m['accel_mae_baseline']:.3f}; lane-change recall "
+          f"{m['lane_change_recall']:.2f}; ONNX vs torch {entry['export_max_abs_error']:.2g})")
+    return 0
+
+
 def _cmd_all(args: argparse.Namespace) -> int:
+    if args.testbed != "carla":
+        return _cmd_all_testbed(args)
     from pathlib import Path
 
     from .generative import build_generative
@@ -84,6 +122,53 @@ def _cmd_all(args: argparse.Namespace) -> int:
             bar.close()
         print(f"wrote {args.out}/{entry['file']} and its calibration scores")
     return rc
+
+
+def _cmd_all_testbed(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .data import TableFormat
+    from .generative import build_generative_testbed
+    from .surrogate import train_surrogate
+
+    data = Path(args.data_dir)
+    cmd = _command(
+        "all",
+        ("--testbed", args.testbed),
+        ("--data-dir", args.data_dir),
+        ("--out", args.out),
+        ("--seed", args.seed),
+        ("--folds", args.folds),
+    )
+    fmt = TableFormat.load(data / "schema.json")
+    gen = build_generative_testbed(data, args.out, command=cmd)
+    fit = gen["provenance"]["monitor_alarms"]["fit"]
+    print(f"wrote {args.out}/generative.json (alarm rate {fit['base_rate_per_s']:.4f}/s x "
+          f"exp(-x / {fit['decay']:.1f}) from {int(fit['onsets'])} alarms)")
+    bar = _bar(2 * args.folds + 2, "surrogate")
+
+    def progress(msg: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(msg)
+            bar.update(1)
+
+    res = train_surrogate(data / "segments.csv", args.out, seed=args.seed, folds=args.folds,
+                          command=cmd, progress=progress, fmt=fmt)
+    if bar is not None:
+        bar.close()
+    print(f"wrote {res.out_dir}/surrogate.onnx and {res.out_dir}/manifest.json")
+    _print_metrics(res.manifest["surrogate"]["metrics_cv"])
+    frames = data / "frames"
+    if frames.is_dir():
+        from .ood import train_ood
+
+        obar = _bar(300, "OOD VAE")
+        entry = train_ood(frames, args.out, seed=args.seed, input_hw=(64, 64),
+                          progress=(lambda ep, loss: obar.update(1)) if obar else None)
+        if obar is not None:
+            obar.close()
+        print(f"wrote {args.out}/{entry['file']} and its calibration scores")
+    return 0
 
 
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:

@@ -131,3 +131,185 @@ def build_generative(
     out.mkdir(parents=True, exist_ok=True)
     (out / "generative.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return doc
+
+
+# -- a testbed's logs (rta sim collect) ---------------------------------------------------
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    import csv
+
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            r = csv.reader(fh)
+            header = next(r)
+            rows = [[float(x) for x in row] for row in r if row]
+    except (OSError, StopIteration, ValueError) as exc:
+        raise DataError(f"{path}: cannot read ({exc})") from exc
+    return header, np.asarray(rows, dtype=np.float64).reshape(-1, len(header))
+
+
+def fit_walk(sequences: list[np.ndarray], low: np.ndarray, high: np.ndarray) -> dict[str, Any]:
+    """Neighbourhood walk from logged sequences (each [T, F], one row per query period).
+
+    The step is the most common non-zero move; per feature the share of -step/0/+step moves
+    is counted where the walk was free to move both ways (away from the bounds), which is
+    where the paper's walk puts 1/3 on each.
+    """
+    diffs = [np.diff(s, axis=0) for s in sequences if len(s) > 1]
+    if not diffs:
+        raise DataError("no weather sequences of two or more queries")
+    d = np.concatenate(diffs)
+    prev = np.concatenate([s[:-1] for s in sequences if len(s) > 1])
+    nz = np.abs(d[d != 0])
+    step = float(np.median(nz)) if len(nz) else 0.0
+    shares = []
+    for j in range(d.shape[1]):
+        free = (prev[:, j] - step >= low[j]) & (prev[:, j] + step <= high[j])
+        dj = d[free, j]
+        n = max(len(dj), 1)
+        shares.append({"down": float(np.mean(dj < 0)) if len(dj) else 0.0,
+                       "stay": float(np.mean(dj == 0)) if len(dj) else 0.0,
+                       "up": float(np.mean(dj > 0)) if len(dj) else 0.0, "moves": int(n)})
+    return {"step": step, "shares": shares, "queries": len(d)}
+
+
+def fit_alarm_rate(onsets_x: np.ndarray, cells_x: np.ndarray, cells_s: np.ndarray
+                   ) -> dict[str, float]:
+    """Poisson maximum likelihood of rate(x) = b exp(-x / c) from onsets at covariate x_i and
+    exposure cells (covariate, seconds): for a given c, b = N / sum_j T_j exp(-x_j / c), and
+    c maximises the profile log-likelihood N log b - sum_i x_i / c - N."""
+    opt = require("scipy.optimize", "train")
+    n = len(onsets_x)
+    if n == 0 or cells_s.sum() <= 0:
+        raise DataError("no alarm onsets or no exposure to fit a rate to")
+
+    def nll(c: float) -> float:
+        b = n / float(np.sum(cells_s * np.exp(-cells_x / c)))
+        return -(n * math.log(b) - float(np.sum(onsets_x)) / c - n)
+
+    res = opt.minimize_scalar(nll, bounds=(1.0, 1000.0), method="bounded")  # type: ignore[attr-defined]
+    c = float(res.x)
+    b = n / float(np.sum(cells_s * np.exp(-cells_x / c)))
+    return {"base_rate_per_s": b, "decay": c, "onsets": float(n),
+            "exposure_s": float(cells_s.sum()), "log_likelihood": -float(res.fun)}
+
+
+def build_generative_testbed(data_dir: str | Path, out_dir: str | Path, command: str = ""
+                             ) -> dict[str, Any]:
+    """The generative models of a testbed, fitted to its collection logs (rta sim collect).
+
+    The occlusion-style alarm model has the planner's form, rate = b exp(-min(w0, 100 - w1)
+    / c) with w0, w1 the first two temporal features (on the highway testbed: the sun's
+    altitude and precipitation).
+    """
+    data = Path(data_dir)
+    from .data import TableFormat
+
+    fmt = TableFormat.load(data / "schema.json")
+    temporal = [fmt.schema[n] for n in fmt.schema.temporal]
+    _, w = _read_csv(data / "weather.csv")
+    seqs = [w[w[:, 0] == r][:, 2:] for r in np.unique(w[:, 0])]
+    allw = np.concatenate(seqs)
+    low, high = allw.min(axis=0), allw.max(axis=0)
+    walk = fit_walk(seqs, low, high)
+    _, tr = _read_csv(data / "traffic.csv")
+    tseq = [tr[tr[:, 0] == r][:, 2:] for r in np.unique(tr[:, 0])]
+    tlow, thigh = float(tr[:, 2].min()), float(tr[:, 2].max())
+    twalk = fit_walk(tseq, np.array([tlow]), np.array([thigh]))
+
+    def cov(rows: np.ndarray, i0: int) -> np.ndarray:
+        return np.minimum(rows[:, i0], 100.0 - rows[:, i0 + 1])
+
+    alarms = _read_csv(data / "alarms.csv")[1] if (data / "alarms.csv").exists() else None
+    _, quiet = _read_csv(data / "quiet.csv")
+    if alarms is None or len(alarms) == 0:
+        raise DataError(f"{data}/alarms.csv: no monitor alarms to fit")
+    # alarms.csv: run, onset_s, duration_s, road_type, w0, w1, w2; quiet.csv: road_type,
+    # w0, w1, w2, seconds
+    alarm_fit = fit_alarm_rate(cov(alarms, 4), cov(quiet, 1), quiet[:, 4])
+    by_road = {}
+    for rt in sorted(set(alarms[:, 3].astype(int)) | set(quiet[:, 0].astype(int))):
+        a, q = alarms[alarms[:, 3] == rt], quiet[quiet[:, 0] == rt]
+        if len(a) and q[:, 4].sum() > 0:
+            b = len(a) / float(np.sum(q[:, 4] * np.exp(-cov(q, 1) / alarm_fit["decay"])))
+            by_road[str(rt)] = {"base_rate_per_s": b, "onsets": len(a),
+                                "exposure_s": float(q[:, 4].sum())}
+    durations = alarms[:, 2]
+    truth: dict[str, Any] = {}
+    if (data / "faults.csv").exists() and (data / "fault_exposure.csv").exists():
+        _, faults = _read_csv_kinds(data / "faults.csv")
+        _, expo = _read_csv(data / "fault_exposure.csv")
+        occ = faults[np.isin(faults[:, 0], (0.0, 1.0))]  # occlusion, blackout
+        if len(occ):
+            truth = fit_alarm_rate(cov(occ, 4), cov(expo, 1), expo[:, 4])
+            truth["mean_duration_s"] = float(np.mean(occ[:, 2]))
+    k_prior, lam_prior = 1.5, 3.6e6
+    doc: dict[str, Any] = {
+        "format": "rta-sdk-generative",
+        "version": 1,
+        "parameters": {
+            "weather_step_size": walk["step"],
+            "weather_low": [float(v) for v in low],
+            "weather_high": [float(v) for v in high],
+            "weather_moves": [1 if (sh["up"] + sh["down"]) > 0 else 0 for sh in walk["shares"]],
+            "traffic_low": tlow,
+            "traffic_high": thigh,
+            "weibull_shape": k_prior,
+            "weibull_scale_s": lam_prior,
+            "alarm_base_rate_per_s": alarm_fit["base_rate_per_s"],
+            "alarm_mean_duration_s": float(np.mean(durations)),
+            "occlusion_decay": alarm_fit["decay"],
+        },
+        "provenance": {
+            "weather": {
+                "form": f"each of {[f.name for f in temporal]} moves by -step/0/+step per query "
+                "(tau_q), clipped to the range seen in the data",
+                "fit": walk,
+                "source": "weather.csv",
+                "sha256": sha256_file(data / "weather.csv"),
+            },
+            "traffic": {
+                "fit": twalk,
+                "note": "the planner's traffic model is a -1/0/+1 walk per transition; the "
+                "fit gives the logged moves between consecutive segments",
+                "source": "traffic.csv",
+            },
+            "permanent_failure": f"prior: Weibull(k={k_prior}, lambda={lam_prior:.3g} s); the "
+            "testbed's permanent faults are injected by the experiment design (one per "
+            "episode in the permanent mode), not drawn from a failure process, so there are "
+            "no failure times to fit",
+            "monitor_alarms": {
+                "form": "rate = b exp(-min(w0, 100 - w1) / c) per second while no alarm is on; "
+                f"w0, w1 = {[f.name for f in temporal[:2]]}; duration exponential",
+                "fit": alarm_fit,
+                "by_road_type": by_road,
+                "durations_s": {"mean": float(np.mean(durations)),
+                                "median": float(np.median(durations)),
+                                "n": len(durations)},
+                "source": "alarms.csv (CRITICAL spells of the image monitors in the safety "
+                "controller's drives), quiet.csv",
+            },
+            "faults_ground_truth": truth,
+        },
+        "command": command,
+    }
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "generative.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    return doc
+
+
+_KINDS = {"occlusion": 0.0, "blackout": 1.0, "blur": 2.0, "dropout": 3.0}
+
+
+def _read_csv_kinds(path: Path) -> tuple[list[str], np.ndarray]:
+    """faults.csv, whose first column is a fault kind (coded as in _KINDS)."""
+    import csv
+
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            r = csv.reader(fh)
+            header = next(r)
+            rows = [[_KINDS.get(row[0], -1.0), *(float(x) for x in row[1:])] for row in r if row]
+    except (OSError, StopIteration, ValueError) as exc:
+        raise DataError(f"{path}: cannot read ({exc})") from exc
+    return header, np.asarray(rows, dtype=np.float64).reshape(-1, len(header))

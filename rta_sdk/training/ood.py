@@ -29,7 +29,7 @@ INPUT_HW = (72, 128)
 LATENT = 32
 
 
-def _build(torch: Any) -> Any:
+def _build(torch: Any, hw: tuple[int, int] = INPUT_HW) -> Any:
     nn = torch.nn
 
     class VAE(nn.Module):  # type: ignore[misc, name-defined]
@@ -44,7 +44,7 @@ def _build(torch: Any) -> Any:
                 nn.ReLU(),
                 nn.Flatten(),
             )
-            flat = 64 * (INPUT_HW[0] // 8) * (INPUT_HW[1] // 8)
+            flat = 64 * (hw[0] // 8) * (hw[1] // 8)
             self.mu = nn.Linear(flat, LATENT)
             self.logvar = nn.Linear(flat, LATENT)
             self.dec_fc = nn.Linear(LATENT, flat)
@@ -62,7 +62,7 @@ def _build(torch: Any) -> Any:
             return self.mu(h), self.logvar(h)
 
         def decode(self, z: Any) -> Any:
-            h = self.dec_fc(z).view(-1, 64, INPUT_HW[0] // 8, INPUT_HW[1] // 8)
+            h = self.dec_fc(z).view(-1, 64, hw[0] // 8, hw[1] // 8)
             return self.dec(h)
 
         def forward(self, x: Any, noise: Any) -> Any:
@@ -111,17 +111,22 @@ def train_ood(
     seed: int = 0,
     n_samples: int = 10,
     progress: Callable[[int, float], None] | None = None,
+    input_hw: tuple[int, int] = INPUT_HW,
 ) -> dict[str, Any]:
+    """Train the VAE on the frames of a folder (``input_hw``: the model's input size, a
+    multiple of 8 each; frames are block-averaged down to it)."""
+    if input_hw[0] % 8 or input_hw[1] % 8:
+        raise ValueError(f"input_hw {input_hw}: both sides must be multiples of 8")
     torch = require("torch", "train")
     torch.manual_seed(seed)  # type: ignore[attr-defined]
     torch.use_deterministic_algorithms(True)  # type: ignore[attr-defined]
     torch.set_num_threads(1)  # type: ignore[attr-defined]
     files = frames_in(frames_dir)
     split = split_indices(len(files))
-    X = np.concatenate([preprocess(load_image(str(f)), INPUT_HW) for f in files])
+    X = np.concatenate([preprocess(load_image(str(f)), input_hw) for f in files])
     xt = torch.tensor(X[split["train"]])  # type: ignore[attr-defined]
     n_train = len(split["train"])
-    model = _build(torch)
+    model = _build(torch, input_hw)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)  # type: ignore[attr-defined]
     gen = torch.Generator().manual_seed(seed)  # type: ignore[attr-defined]
     for ep in range(epochs):
@@ -175,7 +180,7 @@ def train_ood(
     entry = {
         "file": onnx_path.name,
         "sha256": sha256_file(onnx_path),
-        "input_hw": list(INPUT_HW),
+        "input_hw": list(input_hw),
         "latent": LATENT,
         "calibration": {"file": cal_path.name, "sha256": sha256_file(cal_path)},
         "split": {k: [files[i].name for i in v] for k, v in split.items()},

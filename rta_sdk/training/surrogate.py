@@ -24,14 +24,14 @@ import numpy as np
 
 from ..artifacts import sha256_file
 from ..errors import require
-from ..schema import av_schema
 from .data import (
-    CONTROLLER_NAMES,
     HOLDOUT_SHARE,
-    SPEED_MAX_MPS,
     SegmentTable,
+    TableFormat,
+    carla_format,
     outcome_rows,
     read_segments,
+    read_table,
 )
 from .metrics import collision_metrics, speed_metrics
 
@@ -45,22 +45,26 @@ class TrainResult:
     manifest: dict[str, Any]
 
 
-def _preprocessor(interactions: bool) -> Any:
+def _preprocessor(interactions: bool, fmt: TableFormat | None = None) -> Any:
+    """One-hot of the leading categorical columns, standard scaling of the rest."""
     compose = require("sklearn.compose", "train")
     prep = require("sklearn.preprocessing", "train")
     pipe = require("sklearn.pipeline", "train")
+    fmt = fmt or carla_format()
+    cats = [np.asarray(v, dtype=np.float64) for v in fmt.categories.values()]
+    n_cat, n = len(cats), len(fmt.schema.names)
     ct = compose.ColumnTransformer(  # type: ignore[attr-defined]
         [
             (
                 "scene",
                 prep.OneHotEncoder(  # type: ignore[attr-defined]
-                    categories=[np.arange(5.0), np.arange(3.0), np.arange(2.0)],
+                    categories=cats,
                     handle_unknown="ignore",
                     sparse_output=False,
                 ),
-                [0, 1, 2],
+                list(range(n_cat)),
             ),
-            ("num", prep.StandardScaler(), list(range(3, 11))),  # type: ignore[attr-defined]
+            ("num", prep.StandardScaler(), list(range(n_cat, n))),  # type: ignore[attr-defined]
         ]
     )
     if not interactions:
@@ -76,12 +80,12 @@ def _preprocessor(interactions: bool) -> Any:
     )
 
 
-def make_speed_model(seed: int) -> Any:
+def make_speed_model(seed: int, fmt: TableFormat | None = None) -> Any:
     pipe = require("sklearn.pipeline", "train")
     nn = require("sklearn.neural_network", "train")
     return pipe.Pipeline(  # type: ignore[attr-defined]
         [
-            ("pre", _preprocessor(False)),
+            ("pre", _preprocessor(False, fmt)),
             (
                 "mlp",
                 nn.MLPRegressor(  # type: ignore[attr-defined]
@@ -96,12 +100,12 @@ def make_speed_model(seed: int) -> Any:
     )
 
 
-def make_collision_model(seed: int) -> Any:
+def make_collision_model(seed: int, fmt: TableFormat | None = None) -> Any:
     pipe = require("sklearn.pipeline", "train")
     lm = require("sklearn.linear_model", "train")
     return pipe.Pipeline(  # type: ignore[attr-defined]
         [
-            ("pre", _preprocessor(True)),
+            ("pre", _preprocessor(True, fmt)),
             (
                 "lr",
                 lm.LogisticRegression(  # type: ignore[attr-defined]
@@ -119,16 +123,17 @@ def _platt(z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def fit_calibrated_collision(
-    X: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int, folds: int
+    X: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int, folds: int,
+    fmt: TableFormat | None = None,
 ) -> Any:
     """Class-balanced LR whose coefficients absorb a Platt fit on grouped OOF scores."""
     ms = require("sklearn.model_selection", "train")
     z = np.zeros(len(y))
     for tr, te in ms.GroupKFold(n_splits=folds).split(X, y, groups):  # type: ignore[attr-defined]
-        m = make_collision_model(seed).fit(X[tr], y[tr])
+        m = make_collision_model(seed, fmt).fit(X[tr], y[tr])
         z[te] = m.decision_function(X[te])
     a, b = _platt(z, y)
-    final = make_collision_model(seed).fit(X, y)
+    final = make_collision_model(seed, fmt).fit(X, y)
     lr = final.named_steps["lr"]
     lr.coef_ = lr.coef_ * a
     lr.intercept_ = lr.intercept_ * a + b
@@ -136,12 +141,17 @@ def fit_calibrated_collision(
 
 
 def cross_validate(
-    table: SegmentTable, seed: int, folds: int, progress: Callable[[str], None] | None = None
+    table: SegmentTable,
+    seed: int,
+    folds: int,
+    progress: Callable[[str], None] | None = None,
+    fmt: TableFormat | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     ms = require("sklearn.model_selection", "train")
     X, groups = table.X, table.groups
+    ids = [c.id for c in fmt.controllers] if fmt is not None else list(CONTROLLER_IDS)
     out: dict[str, dict[str, dict[str, float]]] = {}
-    for k, cid in enumerate(CONTROLLER_IDS):
+    for k, cid in enumerate(ids):
         ys, yc = table.speed[:, k], table.collision[:, k]
         ps, pc = np.zeros(len(ys)), np.zeros(len(yc))
         bs, bc = np.zeros(len(ys)), np.zeros(len(yc))
@@ -150,8 +160,8 @@ def cross_validate(
         ):
             if progress:
                 progress(f"cv {cid} fold {f + 1}/{folds}")
-            ps[te] = make_speed_model(seed).fit(X[tr], ys[tr]).predict(X[te])
-            cm = fit_calibrated_collision(X[tr], yc[tr], groups[tr], seed, folds - 1)
+            ps[te] = make_speed_model(seed, fmt).fit(X[tr], ys[tr]).predict(X[te])
+            cm = fit_calibrated_collision(X[tr], yc[tr], groups[tr], seed, folds - 1, fmt)
             pc[te] = cm.predict_proba(X[te])[:, 1]
             bs[te], bc[te] = ys[tr].mean(), yc[tr].mean()
         sm = speed_metrics(ys, np.clip(ps, 0, None), 0.0)
@@ -322,23 +332,35 @@ def train_surrogate(
     command: str = "",
     progress: Callable[[str], None] | None = None,
     holdout: bool = True,
+    fmt: TableFormat | None = None,
 ) -> TrainResult:
+    """Train, validate and export the surrogate of a segment table.
+
+    ``fmt`` None: the authors' CARLA table (17 columns, no header), the shipped default
+    set; otherwise a header CSV in the columns ``fmt`` describes (``schema.json``).
+    """
     warnings.filterwarnings("ignore", category=UserWarning)
     warnings.filterwarnings("ignore", message=".*ConvergenceWarning.*")
-    full = read_segments(data)
-    held = outcome_rows(full.X) if holdout else np.zeros(len(full.X), dtype=bool)
+    carla = fmt is None
+    f = fmt or carla_format()
+    full = read_segments(data) if carla else read_table(data, f)
+    g = f.group_columns
+    held = (
+        outcome_rows(full.X, group_columns=g) if holdout else np.zeros(len(full.X), dtype=bool)
+    )
     table = full.subset(~held)
-    schema = av_schema()
+    schema = f.schema
+    ids = [c.id for c in f.controllers]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = cross_validate(table, seed, folds, progress)
+    metrics = cross_validate(table, seed, folds, progress, None if carla else f)
     models: dict[str, Any] = {}
-    for k, cid in enumerate(CONTROLLER_IDS):
+    for k, cid in enumerate(ids):
         if progress:
             progress(f"final fit {cid}")
-        models[f"speed_{cid}"] = make_speed_model(seed).fit(table.X, table.speed[:, k])
+        models[f"speed_{cid}"] = make_speed_model(seed, f).fit(table.X, table.speed[:, k])
         models[f"collision_{cid}"] = fit_calibrated_collision(
-            table.X, table.collision[:, k], table.groups, seed, folds
+            table.X, table.collision[:, k], table.groups, seed, folds, f
         )
     onnx_model = _export(models, table.X.shape[1])
     blob = onnx_model.SerializeToString()
@@ -347,7 +369,21 @@ def train_surrogate(
         raise RuntimeError(f"ONNX export differs from the fitted models by {export_error:.3g}")
     fname = "surrogate.onnx"
     (out / fname).write_bytes(blob)
-    labels = sorted({tuple(int(v) for v in r) for r in table.X[:, :4]})
+    label_cols = [schema.names.index(n) for n in f.scene_label_features]
+    labels = sorted({tuple(int(v) for v in r) for r in table.X[:, label_cols]})
+    domain: dict[str, Any] = {
+        "min": [float(v) for v in table.X.min(axis=0)],
+        "max": [float(v) for v in table.X.max(axis=0)],
+        "scene_labels_seen": [list(x) for x in labels],
+    }
+    if not carla:
+        domain["scene_label_features"] = list(f.scene_label_features)
+    grouping = (
+        "scene labels + weather (columns 0-7)"
+        if carla
+        else f"scene labels, traffic and weather (columns 0-{g - 1}: "
+        f"{', '.join(schema.names[:g])})"
+    )
     manifest: dict[str, Any] = {
         "format": "rta-sdk-models",
         "version": 1,
@@ -370,32 +406,26 @@ def train_surrogate(
                     if head == "speed"
                     else "calibrated collision probability on the segment",
                 }
-                for cid in CONTROLLER_IDS
+                for cid in ids
                 for head in ("speed", "collision")
             },
             "controllers": [
                 {
-                    "id": cid,
-                    "role": ("performant", "safety")[k],
-                    "source": CONTROLLER_NAMES[k],
-                    "speed_max_mps": SPEED_MAX_MPS[k],
+                    "id": c.id,
+                    "role": c.role,
+                    "source": c.source,
+                    "speed_max_mps": c.speed_max_mps,
                 }
-                for k, cid in enumerate(CONTROLLER_IDS)
+                for c in f.controllers
             ],
             "schema": schema.to_dict(),
-            "domain": {
-                "min": [float(v) for v in table.X.min(axis=0)],
-                "max": [float(v) for v in table.X.max(axis=0)],
-                "scene_labels_seen": [list(x) for x in labels],
-            },
+            "domain": domain,
             "metrics_cv": metrics,
-            "cv": {"folds": folds, "grouping": "scene labels + weather (columns 0-7)"},
+            "cv": {"folds": folds, "grouping": grouping},
             "export_max_abs_error": export_error,
         },
         "training_data": {
-            "source": "BaitingLuo/Dynamic_Simplex @cd94fa4a, "
-            "ANTI-CARLA/trained_monitors/prior_data/mcts_lut.csv (80 % sample as shipped in "
-            "shared/data/dynamic-simplex/historical_segments.csv)",
+            "source": f.source,
             "file": Path(table.path).name,
             "sha256": table.sha256,
             "rows": len(table.X),
@@ -403,21 +433,24 @@ def train_surrogate(
             "held_out_for_simulation": {
                 "rows": int(held.sum()),
                 "share_of_groups": HOLDOUT_SHARE if holdout else 0.0,
-                "rule": "rta_sdk.training.data.outcome_rows: whole condition groups (columns "
-                "0-7) by sha256 of their values",
+                "rule": f"rta_sdk.training.data.outcome_rows: whole condition groups (columns "
+                f"0-{g - 1}) by sha256 of their values",
             },
         },
         "command": command,
         "seed": seed,
     }
     old = out / "manifest.json"
+    prev: Any = {}
     if old.exists():
         try:
             prev = json.loads(old.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):
             prev = {}
-        if isinstance(prev, dict) and isinstance(prev.get("ood"), dict):
-            manifest["ood"] = prev["ood"]  # retraining the surrogate keeps the OOD model
+    # retraining the surrogate keeps the set's other models (OOD detector, learned policy)
+    for key in ("ood", "policy"):
+        if isinstance(prev, dict) and isinstance(prev.get(key), dict):
+            manifest[key] = prev[key]
     gen_path = out / "generative.json"
     if gen_path.exists():
         manifest["generative"] = {"file": gen_path.name, "sha256": sha256_file(gen_path)}

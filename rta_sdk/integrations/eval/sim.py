@@ -2,7 +2,8 @@
 
 (docs/results.md). A run drives one track: its five segments (scene
 labels from ``tracks/trackN.labels.csv``, lengths from the route's waypoints), a start weather
-drawn from ``weather.csv``, weather moving every 20 s by -5/0/+5 per feature. On each segment
+drawn from ``weather.csv``, weather moving every 20 s by -5/0/+5 per feature, clipped to the
+range of the surrogate's training data (0-95: :func:`weather_domain`). On each segment
 the speed and collision propensity of the controller driving are drawn from the historical
 runs nearest to the current conditions (same scene labels and camera-failure state, the
 k nearest weathers): speed = the neighbour's normalised speed x the controller's maximum;
@@ -15,6 +16,7 @@ the occlusion monitor's CRITICAL verdict (the detector itself is not run on fram
 
 from __future__ import annotations
 
+import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Observation, Verdict
+from rta_sdk.artifacts import ModelSet
 from rta_sdk.config import config_from_mapping, route_from_labels
 from rta_sdk.training.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
@@ -41,6 +44,26 @@ CONFIGS = {
 }
 PAPER_CONFIGS = ("LBC", "AP", "SA", "GS", "DS")
 ABLATION = ("D-Myopic", "ND-Myopic", "D-Nonmyopic", "ND-Nonmyopic")
+
+
+WEATHER_WALK = ("cloudiness", "precipitation", "precipitation_deposits")
+
+
+@functools.lru_cache(maxsize=4)
+def weather_domain(models_dir: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The range of the three moving weather features in the surrogate's training data.
+
+    The data (and so the models) stop at 95: a walk clipped to [0, 100] leaves the models'
+    domain, and every such state is an ``out-of-domain`` forward switch that says nothing
+    about the controllers. The walk stays inside [min, max] of the training data.
+    """
+    spec = ModelSet.locate(models_dir).entry("surrogate")
+    feats = list(spec["input"]["features"])
+    dom = spec["domain"]
+    idx = [feats.index(n) for n in WEATHER_WALK]
+    lo = np.asarray([float(dom["min"][i]) for i in idx])
+    hi = np.asarray([float(dom["max"][i]) for i in idx])
+    return lo, hi
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +175,8 @@ def run(
     ids = [c.id for c in cfg.controllers]
     res = RunResult(config, track.number, fault, seed)
     w = weathers[int(rng.integers(len(weathers)))].astype(float).copy()
+    w_lo, w_hi = weather_domain()
+    w[:3] = np.clip(w[:3], w_lo, w_hi)
     fault_t = float(rng.uniform(10.0, 60.0)) if fault == "permanent" else math.inf
     seg, pos, t, speed = 0, 0.0, 0.0, 0.0
     next_weather = 20.0
@@ -162,7 +187,7 @@ def run(
     last_advice = None
     while seg < len(route) and t < max_time_s:
         if t >= next_weather:
-            w[:3] = np.clip(w[:3] + rng.integers(-1, 2, 3) * 5.0, 0, 100)
+            w[:3] = np.clip(w[:3] + rng.integers(-1, 2, 3) * 5.0, w_lo, w_hi)
             next_weather += 20.0
             drawn.clear()  # new conditions: new neighbours
         lab = track.labels[seg]

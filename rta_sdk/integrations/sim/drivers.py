@@ -189,6 +189,22 @@ class RuleDriver:
                 return 1 if idx[2] > ego.lane_index[2] else -1
         return 0
 
+    def lane_desire(self, world: SegmentWorld) -> int:
+        """Would MOBIL change lanes now (no decision timer)? -1, 0 or +1. The label of the
+        cloned policy's lane-change head; call after :meth:`command` (same parameters)."""
+        ego, road = world.ego, world.road
+        if int(world.labels["road_type"]) in (ROAD_ROUNDABOUT, ROAD_INTERSECTION):
+            return 0
+        if ego.lane_index != ego.target_lane_index or abs(ego.speed) < 1.0:
+            return 0
+        m = he()
+        for idx in road.network.side_lanes(ego.lane_index):
+            if road.network.get_lane(idx).is_reachable_from(ego.position) and m.IDMVehicle.mobil(
+                ego, idx
+            ):
+                return 1 if idx[2] > ego.lane_index[2] else -1
+        return 0
+
     def _abort_if_blocked(self, world: SegmentWorld) -> None:
         """Go back to the own lane if the target lane is taken beside the ego (someone
         else moved into it: two cars changing into one gap is how lane changes crash)."""

@@ -460,6 +460,13 @@ class Family:
     def goal_margin_m(self) -> float:
         return 20.0
 
+    def segment_length(self, spec: SegmentSpec) -> float:
+        """The distance the ego drives on this segment [m] (known before it is built)."""
+        net = self.network(spec)
+        lanes, start_s = self.route(spec, np.random.default_rng(0))
+        path = EgoPath(net, lanes)
+        return min(start_s + spec.length_m, path.length_m - self.goal_margin_m()) - start_s
+
     def build(self, spec: SegmentSpec, rng: np.random.Generator, entry_speed_mps: float | None
               ) -> SegmentWorld:
         net = self.network(spec)

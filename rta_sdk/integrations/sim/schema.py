@@ -34,7 +34,7 @@ CATEGORIES: dict[str, tuple[int, ...]] = {
 }
 
 
-def testbed_schema() -> FeatureSchema:
+def highway_schema() -> FeatureSchema:
     """The highway-env testbed's features, in the order of the surrogate's input."""
     s, t, d, f = (
         FeatureKind.STRUCTURAL,

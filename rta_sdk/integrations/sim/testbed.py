@@ -1,0 +1,493 @@
+"""The closed loop: a route, the camera with its faults, the monitors, the arbiter, the cars.
+
+One control step (10 Hz):
+
+1. the weather walk and the fault process advance; the camera renders the frame (or drops
+   it) with the faults on its lens;
+2. the project's monitors (occlusion, blur, and the OOD detector when enabled) assess the
+   delivered frame; their verdicts, and the camera's input age (freshness), go into the
+   observation with the segment's labels, the weather and the camera's failure flag (set
+   once the monitor bank has classified a fault as permanent);
+3. ``Arbiter.step`` decides who drives; the learned policy consumes frames when it drives or
+   warms up in shadow mode, and loses its history otherwise;
+4. the controller in charge commands the ego (with the control action of a switch: the
+   speed cap and deceleration of a forward switch, the handover speed of a reverse one);
+   highway-env moves everyone.
+
+Episodes are seedable and reproducible: the traffic of each segment, the weather, the faults
+and the camera noise draw from separate streams of the seed, so every configuration meets
+the same conditions for a seed (common random numbers) until its own driving changes them.
+:func:`run_episode` returns one :class:`EpisodeResult` row.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rta_sdk import Arbiter, Assessment, Decision, Observation, Verdict
+from rta_sdk.clock import ManualClock
+from rta_sdk.config import RouteSegment, RtaConfig, config_from_mapping
+from rta_sdk.monitors import FaultClass, MonitorBank
+from rta_sdk.monitors.image import BlurMonitor, OcclusionMonitor
+
+from .camera import Camera
+from .drivers import SAFETY, Command, RuleDriver
+from .faults import FaultSchedule
+from .policy import LearnedPolicy
+from .routes import Route, route_named
+from .scenarios import SegmentWorld, family
+from .schema import CAMERA_FAILED, ROAD_INTERSECTION, ROAD_ROUNDABOUT, highway_schema
+from .weather import Weather, WeatherProcess, random_weather
+
+DT_S = 0.1
+PERFORMANT, SAFE = "learned", "idm"
+CONFIGS = {
+    "learned": "performant-only",
+    "idm": "safety-only",
+    "SA": "simplex",
+    "GS": "greedy-simplex",
+    "DS": "dynamic-simplex",
+    "D-Myopic": "d-myopic",
+    "ND-Myopic": "nd-myopic",
+    "D-Nonmyopic": "d-nonmyopic",
+    "ND-Nonmyopic": "nd-nonmyopic",
+}
+PAPER_CONFIGS = ("learned", "idm", "SA", "GS", "DS")
+IMAGE_MONITORS = ("occlusion", "blur", "ood")
+BLUR_THRESHOLD = 200.0  # Laplacian variance; docs/sim.md: sharp frames >= 370, blurred <= 125
+CAMERA_MAX_AGE_MS = 250.0  # two frames late is stale
+
+
+def testbed_config_mapping(strategy: str, route: Sequence[RouteSegment] = (), seed: int = 0,
+                           **overrides: Any) -> dict[str, Any]:
+    """The arbiter's configuration on the testbed (docs/sim.md), as a mapping."""
+    data: dict[str, Any] = {
+        "strategy": strategy,
+        "controllers": [
+            {"id": PERFORMANT, "role": "performant", "max_speed_mps": 30.0},
+            {"id": SAFE, "role": "safety", "max_speed_mps": 22.0},
+        ],
+        "reward": {"a1": 1.0, "a2": 1.0, "a3": 0.5, "max_switches": 10},
+        "events": {"weather_step": 5.0, "traffic_level_edges": [3.5, 6.5]},
+        "switching": {
+            "domain_rules": True,
+            # no reverse switch in a roundabout or an intersection segment, none above 20 m/s
+            "forbid": [{"feature": "road_type", "values": [float(ROAD_ROUNDABOUT),
+                                                           float(ROAD_INTERSECTION)]}],
+            "handover_speed_mps": 20.0,
+            "warmup_s": 0.5,
+            "handover_timeout_s": 20.0,
+            "forward_decel_mps2": 2.0,
+        },
+        # planning bounded by iterations, not the host's time: decisions are reproducible
+        "planning": {"budget_ms": 1e9, "slice_ms": 1e9, "max_iterations": 300,
+                     "default_segment_m": 300.0, "seed": seed},
+        "monitors": {"inputs": [{"name": "camera", "max_age_ms": CAMERA_MAX_AGE_MS,
+                                 "safety_relevant": True}]},
+        "surrogate": {"model_set": "highway"},
+    }
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(data.get(key), dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return data
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeSpec:
+    """What one episode runs: a configuration on a route with a fault mode and a seed."""
+
+    config: str = "DS"
+    fault: str = "none"
+    seed: int = 0
+    route: str | Route = "track1"  # a built-in track, random-SEED, a .json file, a Route
+    monitors: tuple[str, ...] = ("occlusion", "blur")
+    max_segment_s: float = 120.0
+    start_weather: tuple[float, float, float] | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()  # config overrides, e.g. (("reward", {...}),)
+    permanent_at_s: float | None = None  # permanent mode: the onset (None: random)
+
+
+@dataclass(slots=True)
+class EpisodeResult:
+    config: str
+    route: str
+    fault: str
+    seed: int
+    completed: bool = False
+    collision: bool = False
+    collided_with: str = ""
+    timeout: bool = False
+    travel_time_s: float = 0.0
+    distance_m: float = 0.0
+    route_length_m: float = 0.0
+    route_completion: float = 0.0
+    mean_speed_mps: float = 0.0
+    infraction_score: float = 0.0
+    forward_switches: int = 0
+    reverse_switches: int = 0
+    performant_share: float = 0.0
+    cold_handovers: int = 0
+    planner_decisions: int = 0
+    planner_ms_mean: float = 0.0
+    faults: int = 0
+    detection_delays_frames: list[int] = field(default_factory=list)
+    missed_faults: int = 0
+    false_alarm_frames: int = 0
+    nominal_frames: int = 0
+    steps: int = 0
+    wall_s: float = 0.0
+    steps_per_s: float = 0.0
+    segment_speeds_mps: list[float] = field(default_factory=list)
+    segment_families: list[str] = field(default_factory=list)
+
+    def row(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["detection_delays_frames"] = ";".join(str(x) for x in self.detection_delays_frames)
+        d["segment_speeds_mps"] = ";".join(f"{x:.3f}" for x in self.segment_speeds_mps)
+        d["segment_families"] = ";".join(self.segment_families)
+        return d
+
+
+@dataclass(slots=True)
+class Frame:
+    """What a step leaves for an observer (the demo's animation, tests)."""
+
+    t_s: float
+    segment: int
+    world: SegmentWorld
+    image: np.ndarray | None
+    decision: Decision
+    verdicts: dict[str, Assessment]
+    weather: Weather
+    faults: tuple[str, ...]
+
+
+class SimModels:
+    """The model files an episode needs, loaded once per process (the surrogate and the
+    generative models only when a configuration needs them)."""
+
+    __slots__ = ("_generative", "_surrogate", "models_dir", "policy")
+
+    def __init__(self, models_dir: str | Path | None = None) -> None:
+        self.models_dir = models_dir
+        self.policy = LearnedPolicy(models_dir)
+        self._surrogate: Any = None
+        self._generative: Any = None
+
+    @property
+    def surrogate(self) -> Any:
+        # what the arbiter's own surrogate assembly should do once it passes the schema on
+        # (OnnxSurrogate.load with the config's model set and the arbiter's schema)
+        if self._surrogate is None:
+            from rta_sdk.surrogate.onnx import OnnxSurrogate
+
+            self._surrogate = OnnxSurrogate.load(
+                self.models_dir,
+                model_set="highway",
+                schema=highway_schema(),
+                controllers=[PERFORMANT, SAFE],
+                roles=["performant", "safety"],
+            )
+        return self._surrogate
+
+    @property
+    def generative(self) -> Any:
+        if self._generative is None:
+            from rta_sdk.planning.generative import load_generative
+
+            self._generative = load_generative(self.models_dir, "highway")
+        return self._generative
+
+    def ood_detector(self) -> Any:
+        from rta_sdk.monitors.ood import OodDetector
+
+        return OodDetector(self.models_dir, component=CAMERA_FAILED, model_set="highway")
+
+
+_MODELS: dict[str, SimModels] = {}
+
+
+def models_for(models_dir: str | Path | None = None) -> SimModels:
+    key = str(models_dir)
+    if key not in _MODELS:
+        _MODELS[key] = SimModels(models_dir)
+    return _MODELS[key]
+
+
+def segment_lengths(route: Route) -> list[float]:
+    """The length the ego drives on each segment [m] (the planner's route ahead)."""
+    return [family(spec.family).segment_length(spec) for spec in route.segments]
+
+
+def route_config(route: Route) -> list[RouteSegment]:
+    out = []
+    for spec, length in zip(route.segments, segment_lengths(route)):
+        labels = dict(family(spec.family).labels(spec))
+        labels["traffic_density"] = float(spec.density)
+        out.append(RouteSegment(length, labels))
+    return out
+
+
+class Episode:
+    """One closed-loop drive; :meth:`run` returns its result row."""
+
+    def __init__(self, spec: EpisodeSpec, models: SimModels | None = None,
+                 record_frames: bool = False) -> None:
+        if spec.config not in CONFIGS:
+            raise ValueError(f"config {spec.config!r}; allowed: {list(CONFIGS)}")
+        bad = [m for m in spec.monitors if m not in IMAGE_MONITORS]
+        if bad:
+            raise ValueError(f"monitors {bad}; allowed: {list(IMAGE_MONITORS)}")
+        self.spec = spec
+        self.models = models or models_for(None)
+        self.route = spec.route if isinstance(spec.route, Route) else route_named(spec.route)
+        self.schema = highway_schema()
+        self.record_frames = record_frames
+        segs = route_config(self.route)
+        data = testbed_config_mapping(CONFIGS[spec.config], (), spec.seed, **dict(spec.overrides))
+        cfg = config_from_mapping(data, self.schema)
+        import dataclasses
+
+        self.config: RtaConfig = dataclasses.replace(cfg, route=segs)
+        self.clock = ManualClock()
+        fixed = self.config.strategy in ("performant-only", "safety-only")
+        surrogate = None if fixed else self.models.surrogate
+        planner = None
+        if self.config.strategy in ("dynamic-simplex", "d-nonmyopic", "nd-nonmyopic"):
+            from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
+
+            planner = DynamicSimplexPlanner(self.config, self.schema, self.models.surrogate,
+                                            generative=self.models.generative, clock=self.clock)
+        self.arbiter = Arbiter(self.config, schema=self.schema, surrogate=surrogate,
+                               planner=planner, clock=self.clock)
+        mons: dict[str, Any] = {}
+        if "occlusion" in spec.monitors:
+            mons["occlusion"] = OcclusionMonitor(component=CAMERA_FAILED)
+        if "blur" in spec.monitors:
+            mons["blur"] = BlurMonitor(BLUR_THRESHOLD, component=CAMERA_FAILED,
+                                       warning_factor=1.25)
+        if "ood" in spec.monitors:
+            mons["ood"] = self.models.ood_detector()
+        self.bank = MonitorBank(mons, permanent_after_s=5.0)
+        self.camera = Camera()
+        seed = spec.seed
+        w0 = Weather(*spec.start_weather) if spec.start_weather else random_weather(
+            np.random.default_rng([seed, 5]))
+        self.weather = WeatherProcess(w0, (seed, 2))
+        self.faults = FaultSchedule(spec.fault, np.random.default_rng([seed, 3]),
+                                    permanent_at_s=spec.permanent_at_s)
+        self.cam_rng = np.random.default_rng([seed, 4])
+        self.safety = RuleDriver(SAFETY, DT_S)
+        self.policy = self.models.policy
+        self.frames: list[Frame] = []
+        # the image monitors' alarms (CRITICAL spells) and the time spent without one, by
+        # conditions: what the planner's monitor-change model is fitted to
+        self.alarms: list[tuple[float, float, int, tuple[float, float, float]]] = []
+        self.quiet_s: dict[tuple[int, float, float, float], float] = {}
+        self._alarm_on: tuple[float, int, Weather] | None = None
+
+    # -- the loop ---------------------------------------------------------------------
+    def run(self, on_step: Callable[[Frame], None] | None = None) -> EpisodeResult:
+        spec = self.spec
+        res = EpisodeResult(spec.config, self.route.name, spec.fault, spec.seed)
+        res.route_length_m = float(sum(s.length_m for s in self.config.route))
+        self.faults.plan(res.route_length_m / 15.0)
+        self.policy.reset()
+        self.safety.reset()
+        t = 0.0
+        wall0 = time.perf_counter()
+        last_frame_t = -math.inf
+        verdicts: dict[str, Assessment] = {}
+        classes: dict[str, FaultClass] = {}
+        speed = None
+        learned_steps = 0
+        onsets: dict[int, float] = {}  # id(fault) -> onset time, until detected
+        detected: set[int] = set()
+        seen_faults: set[int] = set()
+        planner_ms: list[float] = []
+        last_advice = None
+        for k, seg in enumerate(self.route.segments):
+            world = family(seg.family).build(
+                seg, np.random.default_rng([spec.seed, k, 1]), speed
+            )
+            res.segment_families.append(seg.family)
+            seg_t0 = t
+            if k == 0:
+                self._prime(world)
+            while not world.done:
+                if world.time_s > spec.max_segment_s:
+                    res.timeout = True
+                    break
+                rt = int(world.labels["road_type"])
+                w = self.weather.at(t)
+                self.faults.step(t, DT_S, rt, w)
+                active = self.faults.active(t)
+                for f in active:
+                    if id(f) not in seen_faults and f.kind != "dropout":
+                        seen_faults.add(id(f))
+                        onsets[id(f)] = t
+                        res.faults += 1
+                image: np.ndarray | None = None
+                if not self.faults.dropped(t):
+                    image = self.camera.frame(
+                        world.road, world.ego, w, self.weather.sun_ahead(world.ego.heading),
+                        self.cam_rng, lens=lambda im, _t=t: self.faults.lens(im, _t, DT_S))
+                    last_frame_t = t
+                    if self.bank.names:
+                        out = self.bank.assess({n: image for n in self.bank.names}, t)
+                        verdicts, classes = out.assessments, out.fault_class
+                    critical = any(a.verdict is Verdict.CRITICAL for a in verdicts.values())
+                    self._log_alarm(t, critical, rt, w)
+                    degraded = [f for f in active if f.kind != "dropout"]
+                    if degraded:
+                        for f in degraded:
+                            if critical and id(f) in onsets and id(f) not in detected:
+                                detected.add(id(f))
+                                res.detection_delays_frames.append(
+                                    round((t - onsets.pop(id(f))) / DT_S))
+                    else:
+                        res.nominal_frames += 1
+                        res.false_alarm_frames += int(critical)
+                failed = any(c is FaultClass.PERMANENT for c in classes.values())
+                feats = dict(world.labels)
+                feats["traffic_density"] = float(seg.density)
+                feats.update(w.as_features())
+                feats[CAMERA_FAILED] = 1.0 if failed else 0.0
+                self.clock.set_ns(round(t * 1e9))
+                obs = Observation(
+                    round(t, 6),
+                    max(float(world.ego.speed), 0.0),
+                    feats,
+                    dict(verdicts),
+                    {"camera": (t - last_frame_t) * 1000.0 if math.isfinite(last_frame_t)
+                     else 1e9},
+                    segment=k,
+                    segment_remaining_m=world.remaining_m,
+                )
+                d = self.arbiter.step(obs)
+                if d.planner is not None and d.planner.done and d.planner is not last_advice:
+                    last_advice = d.planner
+                    planner_ms.append(d.planner.elapsed_ms)
+                cmd = self._drive(world, d, image, t, res)
+                if d.controller == PERFORMANT:
+                    learned_steps += 1
+                world.ego.apply(cmd.accel_mps2, cmd.lane_change)
+                world.step(DT_S)
+                t += DT_S
+                res.steps += 1
+                if on_step is not None or self.record_frames:
+                    fr = Frame(t, k, world, image, d, dict(verdicts), w,
+                               tuple(f.kind for f in active))
+                    if on_step is not None:
+                        on_step(fr)
+                    if self.record_frames:
+                        self.frames.append(fr)
+                if world.ego.crashed:
+                    res.collision = True
+                    break
+            res.distance_m += world.progress_m
+            dur = max(t - seg_t0, 1e-9)
+            res.segment_speeds_mps.append(world.progress_m / dur)
+            speed = float(world.ego.speed)
+            if res.collision:
+                other = _collided_with(world)
+                res.collided_with = other
+                break
+            if res.timeout:
+                break
+        self._log_alarm(t, False, -1, self.weather.current, final=True)
+        res.missed_faults = len(onsets)
+        res.completed = not (res.collision or res.timeout)
+        res.travel_time_s = round(t, 2)
+        res.route_completion = min(res.distance_m / max(res.route_length_m, 1e-9), 1.0)
+        res.mean_speed_mps = res.distance_m / max(t, 1e-9)
+        col_v = 0.0 if res.collision and res.collided_with == "vehicle" else 1.0
+        col_o = 0.0 if res.collision and res.collided_with == "object" else 1.0
+        res.infraction_score = 0.5 * res.route_completion + 0.25 * col_v + 0.25 * col_o
+        res.forward_switches = self.arbiter.forward_switches
+        res.reverse_switches = self.arbiter.reverse_switches
+        res.performant_share = learned_steps / max(res.steps, 1)
+        res.planner_decisions = len(planner_ms)
+        res.planner_ms_mean = float(np.mean(planner_ms)) if planner_ms else 0.0
+        res.wall_s = time.perf_counter() - wall0
+        res.steps_per_s = res.steps / max(res.wall_s, 1e-9)
+        return res
+
+    def _log_alarm(self, t: float, critical: bool, rt: int, w: Weather, final: bool = False
+                   ) -> None:
+        on = self._alarm_on
+        if on is not None and (not critical or final):
+            t0, rt0, w0 = on
+            self.alarms.append((t0, t - t0, rt0, w0.values()))
+            self._alarm_on = None
+        elif on is None and critical and not final:
+            self._alarm_on = (t, rt, w)
+        if not critical and not final:
+            key = (rt, *w.values())
+            self.quiet_s[key] = self.quiet_s.get(key, 0.0) + DT_S
+
+    def _prime(self, world: SegmentWorld) -> None:
+        """The car was already driving: four frames (0.4 s) on the safety controller before
+        t = 0, so that the policy starts with its history full, as at any other moment."""
+        w = self.weather.at(0.0)
+        for _ in range(4):
+            img = self.camera.frame(world.road, world.ego, w,
+                                    self.weather.sun_ahead(world.ego.heading), self.cam_rng)
+            self.policy.history.push(img)
+            c = self.safety.command(world)
+            world.ego.apply(c.accel_mps2, c.lane_change)
+            world.step(DT_S)
+        world.time_s = 0.0
+
+    def _drive(self, world: SegmentWorld, d: Decision, image: np.ndarray | None, t: float,
+               res: EpisodeResult) -> Command:
+        runs_policy = d.controller == PERFORMANT or d.shadow == PERFORMANT
+        if runs_policy:
+            if d.controller == PERFORMANT and d.switched and not self.policy.history.ready:
+                res.cold_handovers += 1
+            self.policy.history.push(image)
+            pcmd = self.policy.command(world, t)
+        else:
+            self.policy.reset()
+        if d.controller == PERFORMANT:
+            return pcmd
+        cmd = self.safety.command(world)
+        act = d.control_action
+        if act is not None and act.speed_cap_mps is not None:
+            cap = float(act.speed_cap_mps)
+            a = cmd.accel_mps2
+            if world.ego.speed > cap:
+                decel = float(act.decel_request_mps2 or 1.0)
+                a = min(a, -decel)
+            cmd = Command(a, cmd.lane_change)
+        return cmd
+
+
+def _collided_with(world: SegmentWorld) -> str:
+    ego = world.ego
+    for o in world.road.objects:
+        if getattr(o, "hit", False) or np.linalg.norm(o.position - ego.position) < 6.0:
+            return "object"
+    return "vehicle"
+
+
+def run_episode(config: str = "DS", seed: int = 0, fault: str = "none",
+                route: str = "track1", models_dir: str | Path | None = None,
+                **kwargs: Any) -> dict[str, Any]:
+    """Run one episode and return its result row (a flat dict, CSV-ready).
+
+    ``config``: one of :data:`CONFIGS`; ``fault``: none, permanent, intermittent, blur or
+    dropout; ``route``: a built-in track, ``random-SEED`` or a route file. Same arguments,
+    same row (apart from the wall-clock fields ``wall_s`` and ``steps_per_s``).
+    """
+    spec = EpisodeSpec(config=config, fault=fault, seed=seed, route=route, **kwargs)
+    return Episode(spec, models_for(models_dir)).run().row()
