@@ -36,6 +36,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--init", default=None, help="torch state to continue from (DAgger)")
+    p.add_argument("--save-state", default=None, help="keep the torch state here")
     p.set_defaults(func=_cmd_policy)
     e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
     e.add_argument("--data", required=True)
@@ -65,7 +67,8 @@ def _cmd_policy(args: argparse.Namespace) -> int:
 
     cmd = "rta train policy --data " + " ".join(shlex.quote(d) for d in args.data) + " " + \
         " ".join(f"{f} {shlex.quote(str(v))}" for f, v in (
-            ("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed)))
+            ("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed))) + (
+            f" --init {shlex.quote(args.init)}" if args.init else "")
     bar = _bar(args.epochs, "policy")
 
     def progress(ep: int, m: dict[str, float]) -> None:
@@ -74,7 +77,8 @@ def _cmd_policy(args: argparse.Namespace) -> int:
             bar.update(1)
 
     entry = train_policy(args.data, args.out, epochs=args.epochs, seed=args.seed,
-                         threads=args.threads, command=cmd, progress=progress)
+                         threads=args.threads, command=cmd, progress=progress,
+                         init=args.init, save_state=args.save_state)
     if bar is not None:
         bar.close()
     write_policy_entry(args.out, entry)
@@ -163,7 +167,8 @@ def _cmd_all_testbed(args: argparse.Namespace) -> int:
         from .ood import train_ood
 
         obar = _bar(300, "OOD VAE")
-        entry = train_ood(frames, args.out, seed=args.seed, input_hw=(64, 64),
+        # 32 x 32 (block-averaged 64 x 64 frames): the VAE at full size costs 13 ms a frame
+        entry = train_ood(frames, args.out, seed=args.seed, input_hw=(32, 32),
                           progress=(lambda ep, loss: obar.update(1)) if obar else None)
         if obar is not None:
             obar.close()

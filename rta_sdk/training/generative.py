@@ -217,7 +217,7 @@ def build_generative_testbed(data_dir: str | Path, out_dir: str | Path, command:
     twalk = fit_walk(tseq, np.array([tlow]), np.array([thigh]))
 
     def cov(rows: np.ndarray, i0: int) -> np.ndarray:
-        return np.minimum(rows[:, i0], 100.0 - rows[:, i0 + 1])
+        return np.asarray(np.minimum(rows[:, i0], 100.0 - rows[:, i0 + 1]))
 
     alarms = _read_csv(data / "alarms.csv")[1] if (data / "alarms.csv").exists() else None
     _, quiet = _read_csv(data / "quiet.csv")

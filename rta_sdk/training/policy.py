@@ -7,8 +7,9 @@ frame of each sample's segment, so that a history never reaches into another seg
 ``history`` (frames per input) and ``scalar_names``.
 
 Model: a small CNN over the stacked history (3 x history channels, 64 x 64) joined with an
-MLP over the scalars; two heads, the acceleration (Huber loss) and the lane-change logits
-(cross-entropy, class-weighted: changes are rare). Validation on 10 % of the segments (a
+MLP over the scalars; two heads, the acceleration (Huber loss, quadratic up to 2 m/s^2, hard
+braking weighted x3) and the lane-change logits (cross-entropy, class-weighted: changes are
+rare). Validation on 10 % of the segments (a
 segment's frames are near-duplicates of each other, so the split is by segment). Seeded,
 deterministic algorithms, single-threaded by default. Exported to ONNX (opset 17; inputs
 ``frames`` [N, 3 history, H, W] float32 in [0, 1] and ``scalars``; outputs ``accel`` [N, 1]
@@ -44,20 +45,20 @@ def stack_history(frames: np.ndarray, idx: np.ndarray, starts: np.ndarray,
 
 def load_demos(paths: Sequence[str | Path]) -> dict[str, Any]:
     """Concatenate demonstration files (their ``starts`` offset accordingly)."""
-    parts = []
-    for p in paths:
-        with np.load(p, allow_pickle=False) as d:
+    parts: list[dict[str, Any]] = []
+    for path in paths:
+        with np.load(path, allow_pickle=False) as d:
             parts.append({k: d[k] for k in d.files})
     if not parts:
         raise ValueError("no demonstration files")
     out: dict[str, Any] = {}
     n = 0
     starts = []
-    for p in parts:
-        starts.append(p["starts"] + n)
-        n += len(p["accel"])
+    for part in parts:
+        starts.append(part["starts"] + n)
+        n += len(part["accel"])
     for k in ("frames", "scalars", "accel", "lane"):
-        out[k] = np.concatenate([p[k] for p in parts])
+        out[k] = np.concatenate([part[k] for part in parts])
     out["starts"] = np.concatenate(starts)
     out["history"] = int(parts[0]["history"])
     out["scalar_names"] = [str(x) for x in parts[0]["scalar_names"]]
@@ -115,7 +116,11 @@ def train_policy(
     command: str = "",
     progress: Callable[[int, dict[str, float]], None] | None = None,
     file_name: str = "policy.onnx",
+    init: str | Path | None = None,
+    save_state: str | Path | None = None,
 ) -> dict[str, Any]:
+    """Train (or, with ``init``, continue training a saved torch state: DAgger rounds) and
+    export the policy; ``save_state`` keeps the torch weights for the next round."""
     torch = require("torch", "train")
     torch.manual_seed(seed)  # type: ignore[attr-defined]
     torch.use_deterministic_algorithms(True)  # type: ignore[attr-defined]
@@ -127,6 +132,8 @@ def train_policy(
     val = segment_split(starts, 0.1, seed)
     tr_idx, va_idx = np.nonzero(~val)[0], np.nonzero(val)[0]
     model = _build(torch, k, scalars.shape[1])
+    if init is not None:
+        model.load_state_dict(torch.load(str(init), weights_only=True))  # type: ignore[attr-defined]
     opt = torch.optim.Adam(model.parameters(), lr=lr)  # type: ignore[attr-defined]
     steps = epochs * ((len(tr_idx) + batch - 1) // batch)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))  # type: ignore[attr-defined]
@@ -134,7 +141,9 @@ def train_policy(
     # rare lane changes weigh more (inverse frequency, capped at 30x the keep class)
     w = np.minimum(counts.max() / np.maximum(counts, 1.0), 30.0)
     ce = torch.nn.CrossEntropyLoss(weight=torch.tensor(w, dtype=torch.float32))  # type: ignore[attr-defined]
-    huber = torch.nn.SmoothL1Loss()  # type: ignore[attr-defined]
+    # quadratic up to 2 m/s^2 of error, and hard braking (the rare labels a mean-seeking
+    # regression smooths away, and the ones that avoid crashes) weighs three times
+    huber = torch.nn.SmoothL1Loss(beta=2.0, reduction="none")  # type: ignore[attr-defined]
     rng = np.random.default_rng(seed)
 
     def batch_tensors(ix: np.ndarray) -> tuple[Any, Any, Any, Any]:
@@ -152,7 +161,8 @@ def train_policy(
         for i in range(0, len(perm), batch):
             x, s, ya, yl = batch_tensors(perm[i : i + batch])
             pa, pl = model(x, s)
-            loss = huber(pa, ya) + 0.5 * ce(pl, yl)
+            wa = 1.0 + 2.0 * (ya < -2.0).float()
+            loss = (wa * huber(pa, ya)).mean() + 0.5 * ce(pl, yl)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -168,6 +178,8 @@ def train_policy(
     model.eval()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if save_state is not None:
+        torch.save(model.state_dict(), str(save_state))  # type: ignore[attr-defined]
     path = out / file_name
     x0, s0, _, _ = batch_tensors(va_idx[:64])
     torch.onnx.export(  # type: ignore[attr-defined]
@@ -203,8 +215,13 @@ def train_policy(
             "batch": batch,
             "lr": lr,
             "seed": seed,
+            "initialised_from": None if init is None else {"file": Path(init).name,
+                                                           "sha256": sha256_file(init)},
             "command": command,
         },
+        # the loss weighted the rare lane changes up; the runtime divides the weights back out
+        # of the softmax (logits - log w) to act on the data's class frequencies
+        "lane_class_weights": [float(x) for x in w],
         "metrics_validation": {k2: v for k2, v in final.items() if k2 != "epoch"},
         "export_max_abs_error": export_error,
     }

@@ -111,7 +111,8 @@ class RoadRaster:
         h, w = self._shape
         j = np.clip(((xy[:, 0] - self.origin[0]) / self.sample_res).astype(np.int64) + 1, 0, w - 1)
         i = np.clip(((xy[:, 1] - self.origin[1]) / self.sample_res).astype(np.int64) + 1, 0, h - 1)
-        return np.take(self._flat, i * w + j, axis=0)
+        out: np.ndarray = np.take(self._flat, i * w + j, axis=0)
+        return out
 
 
 _RASTERS: dict[int, RoadRaster] = {}
@@ -231,7 +232,7 @@ class Camera:
         rain = float(weather.precipitation)
         n = self.cfg.size_px
         out = img + rng.normal(0.0, 0.6 + 1.2 * rain / 100.0, size=(n, n, 1)).astype(np.float32)
-        return np.clip(out, 0.0, 255.0).astype(np.uint8)
+        return np.asarray(np.clip(out, 0.0, 255.0), dtype=np.uint8)
 
     def frame(self, road: Any, ego: Any, weather: Any, sun_ahead: float,
               rng: np.random.Generator, lens: Any = None) -> np.ndarray:

@@ -63,7 +63,7 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--workers", type=int, default=2)
     c.add_argument("--models", default=None, help="model set with the policy (default: shipped)")
-    c.add_argument("--frames-every", type=int, default=40,
+    c.add_argument("--frames-every", type=int, default=200,
                    help="keep every N-th nominal frame for the OOD VAE (0: none)")
     c.set_defaults(func=_collect)
 

@@ -127,8 +127,8 @@ def _route_task(task: CollectTask) -> dict[str, Any]:
         row["family"] = seg.family
         row["seed"] = seg_seed
         rows.append(row)
-    for t_s, wv in wp.history:
-        weather_log.append([task.seed, t_s, *wv.values()])
+    for t_s, wx in wp.history:
+        weather_log.append([task.seed, t_s, *wx.values()])
     return {
         "rows": rows,
         "alarms": alarms,
@@ -150,7 +150,7 @@ def collect(
     seed: int = 0,
     workers: int = 2,
     models_dir: str | None = None,
-    frames_every: int = 40,
+    frames_every: int = 200,
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Run the campaign: ``routes`` random routes of five segments (10 drives each)."""

@@ -122,7 +122,7 @@ def collect_demos(
     }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out, **data)
+    np.savez(out, **data)  # type: ignore[arg-type]
     crashed = [bool(p["crashed"][0]) for p in parts]
     return {
         "file": str(out),

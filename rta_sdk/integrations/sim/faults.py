@@ -227,5 +227,6 @@ def box_blur(frame: np.ndarray, k: int) -> np.ndarray:
         c = np.cumsum(p, axis=axis, dtype=np.float32)
         c = np.concatenate([np.zeros_like(np.take(c, [0], axis=axis)), c], axis=axis)
         n = a.shape[axis]
-        a = (np.take(c, np.arange(k, k + n), axis=axis) - np.take(c, np.arange(n), axis=axis)) / k
+        a = ((np.take(c, np.arange(k, k + n), axis=axis) - np.take(c, np.arange(n), axis=axis))
+             / k).astype(np.float32)
     return a

@@ -121,7 +121,7 @@ class FrameHistory:
 class LearnedPolicy:
     """The ONNX policy of a model set (``policy`` entry of its manifest)."""
 
-    __slots__ = ("_last_lc_s", "_sess", "digest", "history", "spec")
+    __slots__ = ("_last_lc_s", "_log_w", "_sess", "digest", "history", "spec")
 
     def __init__(self, models_dir: str | Path | None = None, model_set: str = "highway") -> None:
         models = ModelSet.locate(models_dir, model_set)
@@ -137,6 +137,10 @@ class LearnedPolicy:
             raise ModelLoadError(f"{models.label}: malformed 'policy' entry ({exc})") from exc
         self._sess = models.session(spec)
         self.spec = spec
+        # undo the training's class weighting: act on p(class | input) under the data's
+        # frequencies, not on the balanced one (which over-asks for lane changes)
+        w = np.asarray(spec.get("lane_class_weights", [1.0, 1.0, 1.0]), dtype=np.float64)
+        self._log_w = np.log(np.maximum(w, 1e-9))
         self.history = FrameHistory()
         self._last_lc_s = -math.inf
 
@@ -157,7 +161,7 @@ class LearnedPolicy:
         """The command for the current history (call ``history.push`` first)."""
         sc = policy_scalars(world)
         acc, logits = self.infer(self.history.stack(), sc[None])
-        lc = int(np.argmax(logits[0])) - 1
+        lc = int(np.argmax(logits[0] - self._log_w)) - 1
         allowed = sc[6 if lc < 0 else 7] > 0
         if lc and (t_s - self._last_lc_s < MIN_LANE_CHANGE_INTERVAL_S or not allowed):
             lc = 0

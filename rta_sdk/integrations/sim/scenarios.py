@@ -92,6 +92,7 @@ def ego_class() -> Any:
 
     class EgoVehicle(m.IDMVehicle):  # type: ignore[misc, name-defined]
         command: dict[str, float]
+        target_lane_index: LaneIndex
 
         def act(self, action: Any = None) -> None:
             if self.crashed:
@@ -348,7 +349,7 @@ class EgoPath:
         return float(self.s[i])
 
     def index_at(self, s_m: float) -> int:
-        return int(min(np.searchsorted(self.s, s_m), len(self.s) - 1))
+        return min(int(np.searchsorted(self.s, s_m)), len(self.s) - 1)
 
     def reset(self) -> None:
         self._last = 0
@@ -1055,4 +1056,4 @@ def junction_stop(
     stop = float(ds[j]) - gap.radius_m - me.LENGTH / 2.0 - 4.0
     if stop < 0.0 and me.speed > 3.0:
         return math.inf  # past the point of stopping: clear the junction
-    return max(stop, 0.0)
+    return float(max(stop, 0.0))

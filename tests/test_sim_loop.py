@@ -1,0 +1,73 @@
+"""The closed loop on highway-env with the shipped highway models (extra sim)."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("highway_env")
+
+from rta_sdk import Reason, Verdict  # noqa: E402
+from rta_sdk.integrations.sim.policy import LearnedPolicy  # noqa: E402
+from rta_sdk.integrations.sim.routes import Route, SegmentSpec  # noqa: E402
+from rta_sdk.integrations.sim.testbed import (  # noqa: E402
+    Episode,
+    EpisodeSpec,
+    models_for,
+    run_episode,
+)
+
+pytestmark = pytest.mark.skipif(not LearnedPolicy.available(),
+                                reason="no shipped highway model set")
+
+SHORT = Route("short", (SegmentSpec("highway", density=4, lanes=3, hazard="brake",
+                                    length_m=220.0),
+                        SegmentSpec("roundabout", density=3, exit="east")))
+WALL = ("wall_s", "steps_per_s")
+
+
+def _row(**kw):
+    spec = EpisodeSpec(route=SHORT, **kw)
+    return Episode(spec, models_for(None)).run().row()
+
+
+def test_two_episodes_are_reproducible_and_sane() -> None:
+    a = _row(config="DS", fault="intermittent", seed=5, start_weather=(5.0, 80.0, 30.0))
+    b = _row(config="DS", fault="intermittent", seed=5, start_weather=(5.0, 80.0, 30.0))
+    assert {k: v for k, v in a.items() if k not in WALL} == {
+        k: v for k, v in b.items() if k not in WALL}
+    assert a["steps"] > 100 and a["route_length_m"] > 300
+    assert 0.0 <= a["route_completion"] <= 1.0 and 0.0 <= a["infraction_score"] <= 1.0
+    assert a["segment_families"].startswith("highway")
+
+
+def test_the_safety_controller_does_not_see_the_camera() -> None:
+    rows = [_row(config="idm", fault=f, seed=3) for f in ("none", "permanent")]
+    keys = ("completed", "travel_time_s", "distance_m", "collision")
+    assert [rows[0][k] for k in keys] == [rows[1][k] for k in keys]
+    assert rows[1]["faults"] == 1 and rows[1]["detection_delays_frames"] != ""
+
+
+def test_a_permanent_fault_hands_over_at_its_detection() -> None:
+    ep = Episode(EpisodeSpec(config="DS", fault="permanent", seed=2, route=SHORT,
+                             permanent_at_s=3.0), models_for(None))
+    seen = []
+
+    def watch(fr) -> None:
+        crit = any(a.verdict is Verdict.CRITICAL for a in fr.verdicts.values())
+        seen.append((fr.t_s, crit, fr.decision.controller, fr.decision.reason))
+
+    res = ep.run(watch)
+    first = next(i for i, s in enumerate(seen) if s[1])
+    assert 3.0 < seen[first][0] <= 3.0 + 0.1 * 4  # detected within three frames
+    assert seen[first][2] == "idm" and seen[first][3] is Reason.CRITICAL_ALARM
+    assert all(s[2] == "idm" for s in seen[first:])  # a permanent fault: no way back
+    assert res.reverse_switches == 0
+
+
+@pytest.mark.slow
+def test_run_episode_row_for_every_configuration() -> None:
+    for cfg in ("learned", "idm", "SA", "GS", "DS"):
+        row = run_episode(cfg, 1, "intermittent", "track3")
+        assert row["config"] == cfg and row["steps"] > 0
+        if cfg in ("learned", "idm"):
+            assert row["forward_switches"] == row["reverse_switches"] == 0
