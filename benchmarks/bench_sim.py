@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _stats import machine  # noqa: E402
+from _stats import machine
 
 
 def highway_env_baseline(steps: int = 600) -> float:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _stats import machine  # noqa: E402
+from _stats import machine
 
 TRACKS = ("track1", "track2", "track3", "track4")
 

@@ -6,10 +6,10 @@ import pytest
 
 pytest.importorskip("highway_env")
 
-from rta_sdk import Reason, Verdict  # noqa: E402
-from rta_sdk.integrations.sim.policy import LearnedPolicy  # noqa: E402
-from rta_sdk.integrations.sim.routes import Route, SegmentSpec  # noqa: E402
-from rta_sdk.integrations.sim.testbed import (  # noqa: E402
+from rta_sdk import Reason, Verdict
+from rta_sdk.integrations.sim.policy import LearnedPolicy
+from rta_sdk.integrations.sim.routes import Route, SegmentSpec
+from rta_sdk.integrations.sim.testbed import (
     Episode,
     EpisodeSpec,
     models_for,
