@@ -9,15 +9,18 @@ default. It matches the columns of the Dynamic Simplex authors' CARLA data
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
-from .errors import ConfigError
+from .errors import ConfigError, ObservationError
+
+_MISSING = object()
 
 
 class FeatureKind(str, Enum):
-    """Role of a feature in the SMDP state (SPEC section 2)."""
+    """Role of a feature in the SMDP state (paper, section 2.2)."""
 
     STRUCTURAL = "structural"  # w^s: known a priori for the route ahead
     TEMPORAL = "temporal"  # w^q: weather, unknown in the future
@@ -41,9 +44,12 @@ class Feature:
         """Why ``value`` is not valid for this feature, or None."""
         if isinstance(value, bool) and self.kind is not FeatureKind.FAILURE:
             return f"{self.name}: expected a number, got a bool"
-        if not isinstance(value, (int, float)):
+        if not isinstance(value, numbers.Real):
             return f"{self.name}: expected a number, got {type(value).__name__}"
-        v = float(value)
+        try:
+            v = float(value)
+        except (OverflowError, ValueError, TypeError):
+            return f"{self.name}: not representable as a number"
         if not math.isfinite(v):
             return f"{self.name}: not a finite number ({v})"
         if v < self.low or v > self.high:
@@ -56,7 +62,7 @@ class Feature:
 class FeatureSchema:
     """An ordered set of features, grouped by kind."""
 
-    __slots__ = ("_by_name", "failure", "features", "structural", "temporal", "traffic")
+    __slots__ = ("_by_name", "_fast", "failure", "features", "structural", "temporal", "traffic")
 
     def __init__(self, features: Iterable[Feature]) -> None:
         self.features: tuple[Feature, ...] = tuple(features)
@@ -70,6 +76,7 @@ class FeatureSchema:
             raise ConfigError("schema: at most one traffic feature is allowed")
         self.traffic: str | None = traffic[0] if traffic else None
         self.failure = tuple(f.name for f in self.features if f.kind is FeatureKind.FAILURE)
+        self._fast = tuple((f.name, float(f.low), float(f.high), f.integer) for f in self.features)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -81,6 +88,33 @@ class FeatureSchema:
     def __contains__(self, name: object) -> bool:
         return name in self._by_name
 
+    def checked(self, values: Mapping[str, object]) -> dict[str, float]:
+        """Every feature of the schema from ``values``, as floats in schema order.
+
+        Raises ObservationError listing every problem (:meth:`problems`). Plain floats and
+        ints inside their range take a fast path; anything else gets the full check.
+        """
+        out: dict[str, float] = {}
+        for name, low, high, integer in self._fast:
+            v = values.get(name, _MISSING)
+            tp = type(v)
+            if tp is float or tp is int:
+                try:
+                    x = float(v)  # type: ignore[arg-type]
+                except OverflowError:
+                    break
+                if low <= x <= high and x - x == 0.0 and (not integer or x.is_integer()):
+                    out[name] = x
+                    continue
+            break
+        else:
+            if len(values) == len(out):
+                return out
+        problems = self.problems(values)
+        if problems:
+            raise ObservationError("observation.features: " + "; ".join(problems))
+        return {f.name: float(values[f.name]) for f in self.features}  # type: ignore[arg-type]
+
     def problems(self, values: Mapping[str, object]) -> list[str]:
         """Every reason ``values`` is not a complete, valid assignment of this schema."""
         out: list[str] = []
@@ -91,9 +125,11 @@ class FeatureSchema:
             p = f.problem(values[f.name])
             if p:
                 out.append(p)
-        extra = sorted(set(values) - set(self._by_name))
+        extra = sorted(
+            repr(k)[:40] if not isinstance(k, str) else k for k in set(values) - set(self._by_name)
+        )
         if extra:
-            out.append(f"unknown features {extra}; allowed: {list(self._by_name)}")
+            out.append(f"unknown features {extra[:10]}; allowed: {list(self._by_name)}")
         return out
 
     def vector(
@@ -143,3 +179,25 @@ def av_schema() -> FeatureSchema:
             Feature("camera_right_failed", f, 0, 1, "flag", True),
         ]
     )
+
+
+def nominal_av_features(**changes: float) -> dict[str, float]:
+    """A complete, valid assignment of :func:`av_schema`: clear weather, no failures.
+
+    For examples and tests; ``changes`` override single features.
+    """
+    f = {
+        "road_type": 0.0,
+        "road_curvature": 0.0,
+        "traffic_signs": 0.0,
+        "traffic_density": 2.0,
+        "cloudiness": 10.0,
+        "precipitation": 10.0,
+        "precipitation_deposits": 10.0,
+        "sun_altitude": 45.0,
+        "camera_center_failed": 0.0,
+        "camera_left_failed": 0.0,
+        "camera_right_failed": 0.0,
+    }
+    f.update(changes)
+    return f

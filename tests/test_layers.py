@@ -20,6 +20,7 @@ PKG = ROOT / "rta_sdk"
 # bottom first; a group is a module or a package (prefix)
 LAYERS: list[list[str]] = [
     ["rta_sdk._version", "rta_sdk.errors", "rta_sdk.clock"],
+    ["rta_sdk.executor"],
     ["rta_sdk.types", "rta_sdk.schema", "rta_sdk.strategies"],
     ["rta_sdk.config"],
     ["rta_sdk.reward", "rta_sdk.artifacts", "rta_sdk.records"],
@@ -31,6 +32,7 @@ LAYERS: list[list[str]] = [
         "rta_sdk.switching",
     ],
     ["rta_sdk.planning"],
+    ["rta_sdk.assembly"],
     ["rta_sdk.arbiter"],
     ["rta_sdk"],  # the package's public API (__init__)
     ["rta_sdk.training", "rta_sdk.demo"],
@@ -126,8 +128,10 @@ def test_imports_point_down(path: Path) -> None:
         if group == my_group:
             continue
         if level > my_level or (level == my_level and group != my_group):
-            bad.append(f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
-                       f"({group}, layer {level})")
+            bad.append(
+                f"line {line}: {me} ({my_group}, layer {my_level}) imports {mod} "
+                f"({group}, layer {level})"
+            )
     assert not bad, "\n".join(bad)
 
 

@@ -1,0 +1,549 @@
+"""The bridge's logic without the transport: raw messages in, the arbiter, output bytes out.
+
+:class:`BridgeCore` is what the Zenoh side (:mod:`.bridge`) feeds; tests and the fuzzer feed
+it directly with a :class:`~rta_sdk.clock.ManualClock`. Threads: any number of threads may
+offer messages. Each offer goes into a bounded per-key buffer; the offering thread then
+processes everything buffered itself if the arbiter is free (no thread hop on the hot
+path), and otherwise wakes the worker, which processes it as soon as the arbiter is free.
+So one thread at a time owns the arbiter and no message waits for a wake-up it missed.
+
+Rules (docs/bridge.md): an output goes out for every accepted observation, for every new
+command of the controller in charge, and on a tick when no observation came for a tick
+period; it carries only a fresh command of the controller in charge (during a handover
+still the outgoing one), else the fallback. Input freshness (observation and every
+controller's commands) is part of the arbiter's monitor state, so commands coming back is a
+decision event; stale commands of the controller in charge, or of the one warming up to take
+over, fail a safety check, which forces the forward switch without touching that state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from typing import Any
+
+from rta_sdk import (
+    Arbiter,
+    Assessment,
+    Decision,
+    Observation,
+    Reason,
+    RtaConfig,
+    State,
+    Verdict,
+)
+from rta_sdk.clock import SYSTEM_CLOCK, Clock
+from rta_sdk.config import InputConfig
+from rta_sdk.records import RecordWriter
+
+from .codec import Codec, InboundLike, JsonWire, ObservationLike, WireFormat
+from .config import BridgeConfig
+from .sequence import Admission, SeqTracker
+from .wire import WireError
+
+OBSERVATION = "observation"  # the observation's input name (freshness, sequence, counters)
+MAX_UNKNOWN_KEYS = 16  # distinct unknown keys remembered by name in the status
+
+
+def command_input(controller: str) -> str:
+    """The freshness input name of a controller's commands."""
+    return f"command:{controller}"
+
+
+def arbiter_config(cfg: BridgeConfig, base: RtaConfig, wire: WireFormat | None = None) -> RtaConfig:
+    """The arbiter config the bridge runs: its inputs' freshness (the observation, the
+    wire format's observation parts, every controller's commands), and the safety
+    controller first in charge unless ``switching.initial_controller`` names one."""
+    lim = cfg.limits
+    wire = wire if wire is not None else JsonWire(cfg)
+    ids = [c.id for c in base.controllers]
+    inputs = (
+        [InputConfig(OBSERVATION, lim.observation_max_age_ms, True)]
+        # the parts are as safety-relevant as the observation: the scene features and
+        # monitor verdicts are what the arbiter decides on
+        + [InputConfig(name, age_ms, True) for name, age_ms in wire.parts.items()]
+        + [
+            # a controller's commands are not safety-relevant inputs of the arbiter: their
+            # staleness matters only for the controller in charge or warming up (the check
+            # below); as monitor state they make decision events when they come back
+            InputConfig(command_input(c), wire.command_max_age_ms(c), False)
+            for c in ids
+        ]
+    )
+    switching = base.switching
+    if not switching.initial_controller:
+        switching = dataclasses.replace(switching, initial_controller=ids[-1])
+    return dataclasses.replace(
+        base,
+        monitors=dataclasses.replace(base.monitors, inputs=inputs),
+        switching=switching,
+    )
+
+
+class SinceStart:
+    """The bridge's one clock: its base clock less the time it started [ns]. Receive times,
+    step times, the arbiter's ``t_s`` and the records all read it."""
+
+    __slots__ = ("_base", "_t0")
+
+    def __init__(self, base: Clock) -> None:
+        self._base = base
+        self._t0 = base.now_ns()
+
+    def now_ns(self) -> int:
+        return self._base.now_ns() - self._t0
+
+
+class CommandsCheck:
+    """CRITICAL when the controller in charge (not the safety one: its stale commands mean
+    the fallback) or the one warming up to take over has no fresh command."""
+
+    def __init__(self, core: BridgeCore) -> None:
+        self._core = core
+
+    @property
+    def name(self) -> str:
+        return "commands"
+
+    def check(self, state: State, now_s: float) -> Assessment:
+        core = self._core
+        ids = core.controllers
+        need = [ids[state.controller]]
+        d = core.decision
+        if d is not None and d.shadow is not None:
+            need.append(d.shadow)
+        stale = [c for c in need if c != core.safety and core.command_age_ms(c) is None]
+        if stale:
+            ages = ", ".join(f"{c} {core.command_max_age_ms[c]:g} ms" for c in stale)
+            return Assessment(
+                Verdict.CRITICAL,
+                -1.0,
+                f"commands of {stale} older than their maximum age ({ages}) or never received",
+            )
+        return Assessment(Verdict.OK, 0.0, "commands fresh")
+
+
+class BridgeCore:
+    """Inputs, arbiter, outputs. ``output`` publishes one output message (bytes);
+    ``records`` receives the arbiter's decision records; ``clock`` is the base clock;
+    ``wire`` the wire format (default: JSON v1)."""
+
+    def __init__(
+        self,
+        cfg: BridgeConfig,
+        arbiter_cfg: RtaConfig,
+        output: Callable[[bytes], None],
+        records: RecordWriter | None = None,
+        clock: Clock = SYSTEM_CLOCK,
+        wire: WireFormat | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.clock = SinceStart(clock)
+        self.wire: WireFormat = wire if wire is not None else JsonWire(cfg)
+        self.arbiter_cfg = arbiter_config(cfg, arbiter_cfg, self.wire)
+        self.controllers = tuple(c.id for c in self.arbiter_cfg.controllers)
+        self.safety = self.controllers[-1]
+        self.parts = tuple(self.wire.parts)
+        self._output = output
+        lim = cfg.limits
+        self.command_max_age_ms = {c: self.wire.command_max_age_ms(c) for c in self.controllers}
+        self._cmd_max_ns = {c: int(ms * 1e6) for c, ms in self.command_max_age_ms.items()}
+        self._obs_max_ns = int(lim.observation_max_age_ms * 1e6)
+        self._period_ns = int(1e9 / lim.rate_hz)
+        self.arbiter = Arbiter(
+            self.arbiter_cfg, checks=[CommandsCheck(self)], clock=self.clock, records=records
+        )
+        self.schema = self.arbiter.schema
+        self._slice_ms = self.arbiter_cfg.planning.slice_ms
+        # idle thinking may request a handover between steps: the commands check sees its
+        # target only from the next step's decision on, which a warm-up always waits for
+        self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
+        self.codec: Codec = self.wire.codec(self.schema, self.controllers)
+        # -- buffers (guarded by _buf_lock), filled by any thread --------------------------
+        self._buf_lock = threading.Lock()
+        self._obs_buf: deque[tuple[int, Any]] = deque(maxlen=lim.ring_size)
+        self._cmd_buf: dict[str, deque[tuple[int, Any]]] = {
+            c: deque(maxlen=lim.ring_size) for c in self.controllers
+        }
+        self._part_buf: dict[str, deque[tuple[int, Any]]] = {
+            p: deque(maxlen=lim.ring_size) for p in self.parts
+        }
+        self._dirty: list[str] = []  # keys with buffered messages, in arrival order
+        self.closed = False
+        self.dropped: Counter[str] = Counter()
+        self.oversized: Counter[str] = Counter()
+        self.last_oversized: dict[str, str] = {}
+        self.unknown_keys: Counter[str] = Counter()
+        self.unknown_key_count = 0
+        # -- everything below is owned by whoever holds _lock -----------------------------
+        self._lock = threading.Lock()
+        self.wake: Callable[[], None] = _nothing
+        self._seq = (
+            {OBSERVATION: SeqTracker(self._obs_max_ns)}
+            | {p: SeqTracker(int(self.wire.parts[p] * 1e6)) for p in self.parts}
+            | {c: SeqTracker(self._cmd_max_ns[c]) for c in self.controllers}
+        )
+        self._obs: ObservationLike | None = None
+        self._obs_rx = 0
+        self._cmd: dict[str, tuple[int, InboundLike]] = {}
+        self._part: dict[str, tuple[int, Any]] = {}  # the latest accepted body of each part
+        self._now = 0  # the time of the step in progress [ns since start]
+        self._last_obs_step = -(1 << 62)
+        self._last_tick = -(1 << 62)
+        self.decision: Decision | None = None
+        self.fallback_active = False
+        self.out_seq = 0
+        self.rejected: Counter[str] = Counter()
+        self.last_rejected: dict[str, str] = {}
+        self.counts: Counter[str] = Counter()
+        self.faults: Counter[str] = Counter()
+        self.errors: deque[str] = deque(maxlen=8)
+        # receive -> output published, inside the bridge [ns]: the last 4096 of each path
+        self._took: dict[str, deque[int]] = {
+            OBSERVATION: deque(maxlen=4096),
+            "command": deque(maxlen=4096),
+        }
+
+    # -- offering (any thread) --------------------------------------------------------------
+    def offer_observation(self, data: Any) -> None:
+        self._offer(self._obs_buf, OBSERVATION, data)
+
+    def offer_command(self, controller: str, data: Any) -> None:
+        buf = self._cmd_buf.get(controller)
+        if buf is None:
+            self.offer_unknown(f"controller {controller!r}")
+            return
+        self._offer(buf, controller, data)
+
+    def offer_part(self, name: str, data: Any) -> None:
+        """An observation part (a name of ``wire.parts``)."""
+        buf = self._part_buf.get(name)
+        if buf is None:
+            self.offer_unknown(f"part {name!r}")
+            return
+        self._offer(buf, name, data)
+
+    def offer_unknown(self, key: str) -> None:
+        """A message on a key under the command prefix that names no controller's command."""
+        with self._buf_lock:
+            self.unknown_key_count += 1
+            k = key[:120]
+            if k in self.unknown_keys or len(self.unknown_keys) < MAX_UNKNOWN_KEYS:
+                self.unknown_keys[k] += 1
+            else:
+                self.unknown_keys["(others)"] += 1
+
+    def offer_oversized(self, name: str, size: int) -> None:
+        """A message rejected by its size before it was copied out of the transport."""
+        self.offer_rejected(
+            name, "oversized", f"{size} bytes > {self.cfg.limits.max_payload_bytes}"
+        )
+
+    def offer_rejected(self, name: str, reason: str, detail: str) -> None:
+        """A message the transport rejected before offering it (its size, its key's type
+        or type hash): counted as ``<kind>:<reason>`` like the decoders' rejections."""
+        with self._buf_lock:
+            self.oversized[f"{self._kind(name)}:{reason}"] += 1
+            self.last_oversized[name] = f"{reason}: {detail}"[:300]
+
+    def _kind(self, name: str) -> str:
+        if name == OBSERVATION or name in self._part_buf:
+            return name
+        return "command"
+
+    def _offer(self, buf: deque[tuple[int, Any]], name: str, data: Any) -> None:
+        rx = self.clock.now_ns()
+        with self._buf_lock:
+            if len(buf) == buf.maxlen:
+                self.dropped[name] += 1  # latest wins: the oldest buffered one goes
+            buf.append((rx, data))
+            if name not in self._dirty:
+                self._dirty.append(name)
+        if self._lock.acquire(blocking=False):
+            try:
+                self._process()
+            finally:
+                self._lock.release()
+        else:
+            self.wake()
+
+    # -- the worker's entry point -----------------------------------------------------------
+    def service(self) -> int:
+        """Process whatever is buffered, tick if no observation came for a tick period, and
+        give the planner a slice of idle time while it has a decision to make. Returns the
+        time until the next tick is due [ns] (0 while the planner still has work)."""
+        with self._lock:
+            self._process()
+            now = self.clock.now_ns()
+            last = max(self._last_obs_step, self._last_tick)
+            if now - last >= self._period_ns:
+                self._last_tick = now
+                self.counts["ticks"] += 1
+                self._publish(self._step(now), now, "tick")
+                last = now
+            if self._think_idle and self.arbiter.planning and not self._dirty:
+                # planning goes on between steps (the reverse decision comes sooner at low
+                # observation rates); the answer shows in the next step's decision
+                self.counts["think"] += 1
+                self.arbiter.think(self._slice_ms)
+                if self.arbiter.planning:
+                    return 0
+            return max(0, last + self._period_ns - self.clock.now_ns())
+
+    # -- processing (holding _lock) ---------------------------------------------------------
+    def _process(self) -> None:
+        if self.closed:
+            return
+        while True:
+            with self._buf_lock:
+                if not self._dirty:
+                    return
+                dirty, self._dirty = self._dirty, []
+                obs: list[tuple[int, Any]] = []
+                cmds = []
+                parts = []
+                for name in dirty:
+                    if name == OBSERVATION:
+                        obs = list(self._obs_buf)
+                        self._obs_buf.clear()
+                    elif name in self._part_buf:
+                        b = self._part_buf[name]
+                        parts.append((name, list(b)))
+                        b.clear()
+                    else:
+                        b = self._cmd_buf[name]
+                        cmds.append((name, list(b)))
+                        b.clear()
+            for c, items in cmds:
+                new = sum(self._guard(self._accept_command, c, rx, data) for rx, data in items)
+                d = self.decision
+                if new and d is not None and d.controller == c:
+                    # latest wins: commands that arrived together go out once, the newest
+                    self._publish(d, self.clock.now_ns(), "command")
+                    self._took["command"].append(self.clock.now_ns() - items[-1][0])
+                elif new:
+                    self.counts[f"suppressed:{c}"] += new
+            # parts before the observations that arrived with them: a step sees the newest
+            for p, items in parts:
+                for rx, data in items:
+                    self._guard(self._accept_part, p, rx, data)
+            for rx, data in obs:
+                if self._guard(self._accept_observation, OBSERVATION, rx, data):
+                    now = self.clock.now_ns()
+                    self._last_obs_step = now
+                    self._publish(self._step(now), now, "observation")
+                    self._took[OBSERVATION].append(self.clock.now_ns() - rx)
+
+    def _guard(self, fn: Callable[[str, int, Any], bool], name: str, rx: int, data: Any) -> bool:
+        try:
+            return fn(name, rx, data)
+        except WireError as exc:
+            self._reject(name, exc.reason, str(exc))
+        except Exception as exc:  # policy: no message ends the process; counted and kept
+            reason = getattr(exc, "reason", None)
+            if isinstance(exc, ValueError) and isinstance(reason, str) and reason:
+                self._reject(name, reason, str(exc))  # a plug-in codec's rejection
+                return False
+            self._reject(name, "internal-error", f"internal-error: {type(exc).__name__}: {exc}")
+            self.errors.append(f"{name}: {type(exc).__name__}: {str(exc)[:200]}")
+        return False
+
+    def _reject(self, name: str, reason: str, text: str) -> None:
+        self.rejected[f"{self._kind(name)}:{reason}"] += 1
+        self.last_rejected[name] = text[:300]
+
+    def _accept_command(self, c: str, rx: int, data: Any) -> bool:
+        msg = self.codec.command(c, data)
+        tracker = self._seq[c]
+        if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
+            raise WireError("out-of-order", f"{c}: seq {msg.seq} after {tracker.snapshot()['seq']}")
+        tracker.commit(msg.session, msg.seq, rx)
+        prev = self._cmd.get(c)
+        if prev is None or prev[0] <= rx:
+            self._cmd[c] = (rx, msg)
+        return True
+
+    def _accept_part(self, p: str, rx: int, data: Any) -> bool:
+        msg = self.codec.part(p, data)
+        tracker = self._seq[p]
+        if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
+            raise WireError("out-of-order", f"{p}: seq {msg.seq} after {tracker.snapshot()['seq']}")
+        tracker.commit(msg.session, msg.seq, rx)
+        prev = self._part.get(p)
+        if prev is None or prev[0] <= rx:
+            self._part[p] = (rx, msg.body)
+        return True
+
+    def _accept_observation(self, name: str, rx: int, data: Any) -> bool:
+        msg = self.codec.observation(data)
+        tracker = self._seq[OBSERVATION]
+        if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
+            raise WireError(
+                "out-of-order", f"observation seq {msg.seq} after {tracker.snapshot()['seq']}"
+            )
+        tracker.commit(msg.session, msg.seq, rx)
+        self._obs, self._obs_rx = msg, rx
+        return True
+
+    def command_age_ms(self, c: str, now: int | None = None) -> float | None:
+        """Age of controller ``c``'s latest command [ms], None when stale or never received."""
+        item = self._cmd.get(c)
+        if item is None:
+            return None
+        age = (self._now if now is None else now) - item[0]
+        return age / 1e6 if age <= self._cmd_max_ns[c] else None
+
+    def _step(self, now: int) -> Decision:
+        self._now = now
+        t_s = now / 1e9
+        o = self._obs
+        self.counts["steps"] += 1
+        if o is None:
+            # nothing to decide on: fail closed without asking the arbiter (it would only
+            # report the missing fields of an empty observation)
+            self.faults[Reason.STALE_INPUT.value] += 1
+            d = Decision(
+                t_s,
+                self.safety,
+                False,
+                Reason.STALE_INPUT,
+                fault=True,
+                detail="no observation received yet",
+            )
+            self.decision = d
+            return d
+        if self.parts:
+            bodies = {p: body for p, (_, body) in self._part.items()}
+            composed = self.codec.compose(o, bodies)
+            if isinstance(composed, str):
+                # a part that never came: nothing to decide on, as without an observation
+                self.faults[Reason.STALE_INPUT.value] += 1
+                d = Decision(
+                    t_s, self.safety, False, Reason.STALE_INPUT, fault=True, detail=composed
+                )
+                self.decision = d
+                return d
+            o = composed
+        ages = {OBSERVATION: (now - self._obs_rx) / 1e6}
+        for p, (rx, _) in self._part.items():
+            ages[p] = (now - rx) / 1e6
+        for c, (rx, _) in self._cmd.items():
+            ages[command_input(c)] = (now - rx) / 1e6
+        obs = Observation(
+            t_s, o.speed_mps, o.features, o.monitors, ages, o.segment, o.segment_remaining_m
+        )
+        try:
+            d = self.arbiter.step(obs)
+        except Exception as exc:  # Arbiter.step never raises; if it ever did: fail closed
+            self.faults[Reason.INTERNAL_FAULT.value] += 1
+            self.errors.append(f"arbiter: {type(exc).__name__}: {str(exc)[:200]}")
+            d = Decision(
+                t_s, self.safety, False, Reason.INTERNAL_FAULT, fault=True, detail=repr(exc)
+            )
+        self.decision = d
+        return d
+
+    def _publish(self, d: Decision, now: int, trigger: str) -> None:
+        try:
+            c = d.controller
+            item = self._cmd.get(c)
+            fresh = item is not None and now - item[0] <= self._cmd_max_ns[c]
+            ctl: str | None
+            if item is not None and fresh:
+                cmd = item[1]
+                ctl, src, body = c, cmd.seq, cmd.body
+            else:
+                # the controller in charge has no fresh command (the safety controller's are
+                # stale, or nothing came yet): the configured fallback, never an old command
+                ctl, src, body = None, None, self.codec.fallback
+            o = self._obs
+            payload = self.codec.output(
+                ctl,
+                self.out_seq + 1,
+                src,
+                None if o is None else o.seq,
+                time.time_ns(),
+                now / 1e9,
+                body,
+                trigger,
+                d.reason.value,
+            )
+            self._output(payload)
+        except Exception as exc:  # e.g. a closed session at shutdown; counted, never raised
+            self.counts["publish-failed"] += 1
+            self.errors.append(f"publish: {type(exc).__name__}: {str(exc)[:200]}")
+            return
+        self.out_seq += 1
+        self.fallback_active = not fresh
+        self.counts["outputs"] += 1
+        self.counts["fallback" if not fresh else f"forwarded:{c}"] += 1
+
+    def close(self) -> None:
+        """Wait for a step in progress, flush the arbiter's records; ignore later input."""
+        with self._lock:
+            self.closed = True
+            self.arbiter.close()
+
+    # -- status -----------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """The rta.status v1 message (docs/bridge.md)."""
+        with self._lock:
+            now = self.clock.now_ns()
+            d = self.decision
+            with self._buf_lock:
+                dropped = dict(self.dropped)
+                unknown = {"count": self.unknown_key_count, "keys": dict(self.unknown_keys)}
+                rejected = dict(self.rejected + self.oversized)
+                last_rejected = self.last_rejected | self.last_oversized
+            cmd_age = {c: (now - rx) / 1e6 for c, (rx, _) in self._cmd.items()}
+            part_age = {p: (now - rx) / 1e6 for p, (rx, _) in self._part.items()}
+            took = {k: list(v) for k, v in self._took.items()}
+            st: dict[str, Any] = {
+                "v": 1,
+                "t_s": now / 1e9,
+                "controller": d.controller if d else None,
+                "forward": d.controller if d else None,  # deprecated alias of controller
+                "shadow": d.shadow if d else None,
+                "reason": d.reason.value if d else None,
+                "detail": d.detail if d else "",
+                "switches": d.switches if d else 0,
+                "fallback_active": self.fallback_active,
+                "observation_age_ms": (now - self._obs_rx) / 1e6 if self._obs else None,
+                "command_age_ms": cmd_age,
+                "parts_age_ms": part_age,
+                "wire": self.wire.name,
+                "rejected": rejected,
+                "last_rejected": last_rejected,
+                "out_of_order": {
+                    k: t.counts[Admission.OUT_OF_ORDER.value] for k, t in self._seq.items()
+                },
+                "sequence": {k: t.snapshot() for k, t in self._seq.items()},
+                "dropped": dropped,
+                "unknown_keys": unknown,
+                "counts": dict(self.counts),
+                "faults": dict(self.faults + Counter(self.arbiter.fault_counts)),
+                "errors": list(self.errors),
+                "processing_us": {},
+                "uptime_s": now / 1e9,
+            }
+        # sorted outside the lock: the hot path does not wait for the status
+        st["processing_us"] = {k: _percentiles_us(sorted(v)) for k, v in took.items()}
+        return st
+
+
+def _nothing() -> None:
+    return None
+
+
+def _percentiles_us(sorted_ns: list[int]) -> dict[str, float | int | None]:
+    n = len(sorted_ns)
+    if not n:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+
+    def q(p: float) -> float:
+        return round(sorted_ns[min(n - 1, int(p * n))] / 1e3, 1)
+
+    return {"n": n, "p50": q(0.5), "p99": q(0.99), "max": round(sorted_ns[-1] / 1e3, 1)}
