@@ -35,6 +35,18 @@ def test_random_routes_are_seeded_and_traffic_moves_one_level() -> None:
     assert all(abs(x - y) <= 1 for x, y in itertools.pairwise(d))
 
 
+def test_single_family_random_routes() -> None:
+    r = route_named("random-7-roundabout")
+    assert r.name == "random-7-roundabout" and len(r.segments) == 5
+    assert {s.family for s in r.segments} == {"roundabout"}
+    assert route_named("random-7-roundabout") == r
+    assert {s.family for s in route_named("random-7").segments} != {"roundabout"}
+    with pytest.raises(ConfigError, match="unknown family 'tunnel'"):
+        route_named("random-7-tunnel")
+    with pytest.raises(ConfigError, match="integer seed"):
+        route_named("random-x-merge")
+
+
 def test_bad_segments_are_rejected_with_their_key() -> None:
     with pytest.raises(ConfigError) as e:
         SegmentSpec("motorway")

@@ -194,16 +194,26 @@ TRACKS: dict[str, Route] = {
 
 
 def route_named(name: str) -> Route:
-    """A built-in track by name, a random route by ``random-SEED``, or a JSON file."""
+    """A built-in track by name, a random route by ``random-SEED`` (every family) or
+    ``random-SEED-FAMILY`` (five segments of one family), or a JSON file."""
     if name in TRACKS:
         return TRACKS[name]
     if name.startswith("random-"):
+        seed_s, _, family = name[len("random-"):].partition("-")
+        if family and family not in FAMILY_NAMES:
+            raise ConfigError(f"route {name!r}: unknown family {family!r}; expected one of "
+                              f"{list(FAMILY_NAMES)}")
         try:
-            return random_route(int(name.split("-", 1)[1]))
+            seed = int(seed_s)
         except ValueError:
-            raise ConfigError(f"route {name!r}: expected random-<integer seed>") from None
+            raise ConfigError(f"route {name!r}: expected random-<integer seed>[-<family>]"
+                              ) from None
+        if not family:
+            return random_route(seed)
+        r = random_route(seed, families=[family])
+        return Route(name, r.segments)
     p = Path(name)
     if p.suffix == ".json":
         return Route.load(p)
-    raise ConfigError(f"route {name!r}: not a built-in track {sorted(TRACKS)}, random-SEED "
-                      "or a .json file")
+    raise ConfigError(f"route {name!r}: not a built-in track {sorted(TRACKS)}, random-SEED, "
+                      "random-SEED-FAMILY or a .json file")

@@ -87,7 +87,8 @@ def testbed_config_mapping(strategy: str, route: Sequence[RouteSegment] = (), se
             "forward_decel_mps2": 2.0,
         },
         # planning bounded by iterations, not the host's time: decisions are reproducible
-        "planning": {"budget_ms": 1e9, "slice_ms": 1e9, "max_iterations": 300,
+        # (300 iterations take well under a second; 60 s is the largest budget a config accepts)
+        "planning": {"budget_ms": 60_000.0, "slice_ms": 60_000.0, "max_iterations": 300,
                      "default_segment_m": 300.0, "seed": seed},
         "monitors": {"inputs": [{"name": "camera", "max_age_ms": CAMERA_MAX_AGE_MS,
                                  "safety_relevant": True}]},
