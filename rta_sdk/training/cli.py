@@ -35,12 +35,17 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", required=True, help="the model set's folder")
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lr", type=float, default=1e-3,
+                   help="Adam's initial learning rate (cosine decay to 0); DAgger rounds "
+                   "continue at a lower one")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--init", default=None, help="torch state to continue from (DAgger)")
     p.add_argument("--save-state", default=None, help="keep the torch state here")
     p.set_defaults(func=_cmd_policy)
     e = tsub.add_parser("evaluate", help="metrics of the shipped models on a CSV")
-    e.add_argument("--data", required=True)
+    e.add_argument("--data", required=True,
+                   help="the authors' 17-column CSV, or a folder `rta sim collect` wrote "
+                   "(schema.json + segments.csv)")
     e.add_argument("--models", default=None, help="models directory (default: shipped)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_evaluate)
@@ -67,7 +72,8 @@ def _cmd_policy(args: argparse.Namespace) -> int:
 
     cmd = "rta train policy --data " + " ".join(shlex.quote(d) for d in args.data) + " " + \
         " ".join(f"{f} {shlex.quote(str(v))}" for f, v in (
-            ("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed))) + (
+            ("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed),
+            ("--lr", args.lr))) + (
             f" --init {shlex.quote(args.init)}" if args.init else "")
     bar = _bar(args.epochs, "policy")
 
@@ -76,7 +82,7 @@ def _cmd_policy(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"accel MAE {m['accel_mae']:.3f}")
             bar.update(1)
 
-    entry = train_policy(args.data, args.out, epochs=args.epochs, seed=args.seed,
+    entry = train_policy(args.data, args.out, epochs=args.epochs, seed=args.seed, lr=args.lr,
                          threads=args.threads, command=cmd, progress=progress,
                          init=args.init, save_state=args.save_state)
     if bar is not None:
@@ -209,12 +215,24 @@ def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
 
 
 def evaluate(data: str, models: str | None) -> dict[str, Any]:
+    from pathlib import Path
+
     from ..surrogate.onnx import OnnxSurrogate
-    from .data import read_segments
+    from .data import TableFormat, read_segments, read_table
     from .metrics import collision_metrics, speed_metrics
 
-    table = read_segments(data)
-    sur = OnnxSurrogate.load(models, performance_scale="per-controller")
+    folder = Path(data)
+    if folder.is_dir():
+        # a testbed's collection: its own schema and controllers, read from schema.json
+        fmt = TableFormat.load(folder / "schema.json")
+        table = read_table(folder / "segments.csv", fmt)
+        sur = OnnxSurrogate.load(models, schema=fmt.schema,
+                                 controllers=[c.id for c in fmt.controllers],
+                                 roles=[c.role for c in fmt.controllers],
+                                 performance_scale="per-controller")
+    else:
+        table = read_segments(data)
+        sur = OnnxSurrogate.load(models, performance_scale="per-controller")
     speed, col, dom = sur.predict(table.X)
     out: dict[str, Any] = {}
     for k, cid in enumerate(sur.controller_ids):
