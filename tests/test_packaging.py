@@ -28,6 +28,8 @@ MODEL_FILES = (
     "ood_vae.onnx",
     "ood_calibration.json",
     "MODEL_CARD.md",
+    "highway/manifest.json",
+    "highway/policy.onnx",
 )
 FORBIDDEN = (".log", ".blf", ".asc", ".asc.gz", ".trc", "LICENSE.GPL-3.0", "LICENSE.LGPL-3.0")
 SHIPPED_SHA = json.loads((ROOT / "rta_sdk/models/manifest.json").read_text())["surrogate"]["sha256"]
