@@ -7,7 +7,6 @@ import pytest
 pytest.importorskip("highway_env")
 
 from rta_sdk import Reason, Verdict
-from rta_sdk.integrations.sim.policy import LearnedPolicy
 from rta_sdk.integrations.sim.routes import Route, SegmentSpec
 from rta_sdk.integrations.sim.testbed import (
     Episode,
@@ -15,9 +14,6 @@ from rta_sdk.integrations.sim.testbed import (
     models_for,
     run_episode,
 )
-
-pytestmark = pytest.mark.skipif(not LearnedPolicy.available(),
-                                reason="no shipped highway model set")
 
 SHORT = Route("short", (SegmentSpec("highway", density=4, lanes=3, hazard="brake",
                                     length_m=220.0),

@@ -97,6 +97,41 @@ def test_surrogate_trains_on_a_second_schema(tmp_path) -> None:
     assert res.manifest["surrogate"]["domain"]["scene_label_features"] == ["kind"]
 
 
+def test_a_controller_that_never_collided_gets_its_smoothed_rate(tmp_path) -> None:
+    # the testbed's IDM never collides in a small campaign: no logistic fit exists for it
+    pytest.importorskip("sklearn")
+    from rta_sdk.surrogate.onnx import OnnxSurrogate
+    from rta_sdk.training.surrogate import train_surrogate
+
+    fmt = _fmt()
+    rows = _rows(300, seed=4)
+    for r in rows:
+        r["collision_safe"] = 0
+    p = tmp_path / "t.csv"
+    write_table(p, fmt, rows, ())
+    res = train_surrogate(p, tmp_path / "m", folds=3, fmt=fmt)
+    n = res.manifest["training_data"]["rows"]
+    sur = OnnxSurrogate.load(tmp_path / "m", schema=fmt.schema, controllers=["fast", "safe"],
+                             roles=["performant", "safety"])
+    risks = {sur.score({"kind": k, "dens": 3, "rain": r, "cam": c})[1].collision
+             for k in range(3) for r in (0, 50, 100) for c in (0, 1)}
+    assert len({round(x, 6) for x in risks}) == 1  # constant: nothing to fit
+    (rate,) = {round(x, 6) for x in risks}
+    assert math.isclose(rate, 0.5 / (n + 1), rel_tol=1e-3)
+    a = sur.score({"kind": 0, "dens": 3, "rain": 50, "cam": 1})[0].collision
+    assert a > sur.score({"kind": 0, "dens": 3, "rain": 50, "cam": 0})[0].collision
+
+
+def test_testbed_alarm_logs_with_run_labels_are_read(tmp_path) -> None:
+    from rta_sdk.training.generative import _read_csv
+
+    (tmp_path / "alarms.csv").write_text("run,onset_s,duration_s\n0/0,1.5,2\n3/1,4,1\n0/0,9,1\n")
+    header, rows = _read_csv(tmp_path / "alarms.csv", label_first=True)
+    assert header[0] == "run" and rows.tolist() == [[0, 1.5, 2], [1, 4, 1], [0, 9, 1]]
+    with pytest.raises(Exception, match="cannot read"):
+        _read_csv(tmp_path / "alarms.csv")
+
+
 def test_alarm_rate_fit_recovers_known_parameters() -> None:
     pytest.importorskip("scipy")
     from rta_sdk.training.generative import fit_alarm_rate

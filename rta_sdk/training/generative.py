@@ -134,14 +134,18 @@ def build_generative(
 
 
 # -- a testbed's logs (rta sim collect) ---------------------------------------------------
-def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+def _read_csv(path: Path, label_first: bool = False) -> tuple[list[str], np.ndarray]:
+    """A numeric CSV with a header; ``label_first``: the first column is a run label (such as
+    ``seed/segment``), coded by order of first appearance."""
     import csv
 
+    labels: dict[str, float] = {}
     try:
         with open(path, encoding="utf-8", newline="") as fh:
             r = csv.reader(fh)
             header = next(r)
-            rows = [[float(x) for x in row] for row in r if row]
+            rows = [[labels.setdefault(row[0], float(len(labels))) if label_first
+                     else float(row[0]), *(float(x) for x in row[1:])] for row in r if row]
     except (OSError, StopIteration, ValueError) as exc:
         raise DataError(f"{path}: cannot read ({exc})") from exc
     return header, np.asarray(rows, dtype=np.float64).reshape(-1, len(header))
@@ -219,7 +223,8 @@ def build_generative_testbed(data_dir: str | Path, out_dir: str | Path, command:
     def cov(rows: np.ndarray, i0: int) -> np.ndarray:
         return np.asarray(np.minimum(rows[:, i0], 100.0 - rows[:, i0 + 1]))
 
-    alarms = _read_csv(data / "alarms.csv")[1] if (data / "alarms.csv").exists() else None
+    alarms = (_read_csv(data / "alarms.csv", label_first=True)[1]
+              if (data / "alarms.csv").exists() else None)
     _, quiet = _read_csv(data / "quiet.csv")
     if alarms is None or len(alarms) == 0:
         raise DataError(f"{data}/alarms.csv: no monitor alarms to fit")

@@ -14,6 +14,7 @@ output per head, and described in ``models/manifest.json``.
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -126,10 +127,17 @@ def fit_calibrated_collision(
     X: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int, folds: int,
     fmt: TableFormat | None = None,
 ) -> Any:
-    """Class-balanced LR whose coefficients absorb a Platt fit on grouped OOF scores."""
+    """Class-balanced LR whose coefficients absorb a Platt fit on grouped OOF scores.
+
+    Rows of one class only (a safety controller that never collided in the data) give the
+    constant model of the smoothed rate (k + 1/2) / (n + 1), not a fit that cannot exist."""
     ms = require("sklearn.model_selection", "train")
+    if len(np.unique(y)) < 2:
+        return _constant_collision(X, y, seed, fmt)
     z = np.zeros(len(y))
     for tr, te in ms.GroupKFold(n_splits=folds).split(X, y, groups):  # type: ignore[attr-defined]
+        if len(np.unique(y[tr])) < 2:
+            continue  # an uninformative score (0) for this fold's rows
         m = make_collision_model(seed, fmt).fit(X[tr], y[tr])
         z[te] = m.decision_function(X[te])
     a, b = _platt(z, y)
@@ -138,6 +146,21 @@ def fit_calibrated_collision(
     lr.coef_ = lr.coef_ * a
     lr.intercept_ = lr.intercept_ * a + b
     return final
+
+
+def _constant_collision(X: np.ndarray, y: np.ndarray, seed: int, fmt: TableFormat | None
+                        ) -> Any:
+    """The collision pipeline with zero weights and the intercept of the smoothed rate."""
+    model = make_collision_model(seed, fmt)
+    pre = model.named_steps["pre"].fit(X)
+    n_out = int(np.asarray(pre.transform(X[:1])).shape[1])
+    p = (float(np.sum(y)) + 0.5) / (len(y) + 1.0)
+    lr = model.named_steps["lr"]
+    lr.classes_ = np.array([0.0, 1.0])
+    lr.coef_ = np.zeros((1, n_out))
+    lr.intercept_ = np.array([math.log(p / (1.0 - p))])
+    lr.n_features_in_ = n_out
+    return model
 
 
 def cross_validate(
