@@ -30,6 +30,10 @@ MODEL_FILES = (
     "MODEL_CARD.md",
     "highway/manifest.json",
     "highway/policy.onnx",
+    "highway/surrogate.onnx",
+    "highway/generative.json",
+    "highway/ood_vae.onnx",
+    "highway/ood_calibration.json",
 )
 FORBIDDEN = (".log", ".blf", ".asc", ".asc.gz", ".trc", "LICENSE.GPL-3.0", "LICENSE.LGPL-3.0")
 SHIPPED_SHA = json.loads((ROOT / "rta_sdk/models/manifest.json").read_text())["surrogate"]["sha256"]
