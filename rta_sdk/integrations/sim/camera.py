@@ -46,7 +46,7 @@ class CameraConfig:
 class RoadRaster:
     """The static road picture of one network: grass, asphalt, markings (RGB, uint8)."""
 
-    __slots__ = ("_flat", "_shape", "img", "origin", "res", "sample_res")
+    __slots__ = ("_flat", "_shape", "img", "origin", "plain", "res", "sample_res")
 
     def __init__(self, network: Any, res_m: float = 0.5, seed: int = 7,
                  max_extent_m: float = 1400.0) -> None:
@@ -92,6 +92,12 @@ class RoadRaster:
         img[road] = ROAD + rng.normal(0.0, 5.0, size=(int(road.sum()), 1)).astype(np.float32)
         img[mark] = MARKING
         self.img = np.clip(img, 0, 255).astype(np.uint8)
+        # the same map without the surface texture, for drawings (a GIF of texture is noise)
+        plain = np.empty((*shape, 3), dtype=np.uint8)
+        plain[:] = np.clip(GRASS, 0, 255)
+        plain[road] = np.clip(ROAD, 0, 255)
+        plain[mark] = np.clip(MARKING, 0, 255)
+        self.plain = plain
         self.origin = lo
         self.res = res_m
         # the picture the camera samples: averaged to 1 m (the camera's pixel: sampling the

@@ -67,7 +67,7 @@ class Animator:
         si0, sj0 = max(i0, 0), max(j0, 0)
         si1, sj1 = min(i0 + n, h), min(j0 + n, w)
         if si1 > si0 and sj1 > sj0:
-            crop[si0 - i0 : si1 - i0, sj0 - j0 : sj1 - j0] = raster.img[si0:si1, sj0:sj1]
+            crop[si0 - i0 : si1 - i0, sj0 - j0 : sj1 - j0] = raster.plain[si0:si1, sj0:sj1]
         img = pil.fromarray(crop).resize((VIEW_PX, VIEW_PX), pil.NEAREST)  # type: ignore[attr-defined]
         canvas = pil.new("RGB", (VIEW_PX + PANEL_PX, VIEW_PX), (25, 25, 30))  # type: ignore[attr-defined]
         canvas.paste(img, (0, 0))
@@ -86,7 +86,8 @@ class Animator:
                 dr.polygon(poly, fill=fill, outline=outline, width=3 if d.shadow else 1)
             else:
                 dr.polygon(poly, fill=(232, 196, 48), outline=(40, 40, 40))
-        # the panel
+        # the panel (cleared: vehicles beyond the view's edge were drawn into it)
+        dr.rectangle((VIEW_PX, 0, VIEW_PX + PANEL_PX, VIEW_PX), fill=(25, 25, 30))
         x = VIEW_PX + 8
         if fr.image is not None:
             cam = pil.fromarray(fr.image).resize((128, 128), pil.NEAREST)  # type: ignore[attr-defined]
@@ -121,10 +122,10 @@ class Animator:
     def save(self, path: str | Path, frame_ms: int = 100) -> None:
         if not self.images:
             return
-        frames = [im.convert("P", palette=self._pil.ADAPTIVE, colors=96)  # type: ignore[attr-defined]
+        frames = [im.convert("P", palette=self._pil.ADAPTIVE, colors=64)  # type: ignore[attr-defined]
                   for im in self.images]
         frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms,
-                       loop=0, optimize=False)
+                       loop=0, optimize=True)
 
 
 def run_demo(route: str, config: str, fault: str, seed: int,
