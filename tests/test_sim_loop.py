@@ -67,3 +67,24 @@ def test_run_episode_row_for_every_configuration() -> None:
         assert row["config"] == cfg and row["steps"] > 0
         if cfg in ("learned", "idm"):
             assert row["forward_switches"] == row["reverse_switches"] == 0
+
+
+def test_the_shipped_highway_set_is_whole_and_is_what_the_loop_runs() -> None:
+    import hashlib
+
+    from rta_sdk.artifacts import ModelSet
+    from rta_sdk.integrations.sim.policy import LearnedPolicy
+
+    ms = ModelSet.locate(None, "highway")
+    for key in ("policy", "surrogate", "generative", "ood"):
+        spec = ms.entry(key)
+        data = ms.read_entry(spec)  # verifies the sha256 of the manifest
+        assert hashlib.sha256(data).hexdigest() == spec["sha256"]
+    models = models_for(None)
+    assert models.surrogate.digest == ms.entry("surrogate")["sha256"]
+    assert LearnedPolicy().digest == ms.entry("policy")["sha256"]
+    # the surrogate reads the testbed's schema: a failed camera raises the policy's risk
+    base = {"road_type": 0, "curvature": 0, "right_of_way": 0, "traffic_density": 5,
+            "sun_altitude": 50, "precipitation": 20, "fog": 10}
+    ok, failed = (models.surrogate.score({**base, "camera_failed": c}) for c in (0, 1))
+    assert failed[0].collision > ok[0].collision
