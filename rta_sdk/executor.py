@@ -1,6 +1,6 @@
 """Running many independent tasks: in this process, in local processes, or on a Ray cluster.
 
-One interface for every campaign (``rta eval run``, ``rta sim run``, ``rta sim collect``,
+One interface for every campaign (``rta eval run``, ``rta sim grid``, ``rta sim collect``,
 ``rta replay --jobs``): :meth:`Executor.run` maps a picklable module-level function over a
 sequence of small task objects (a config name, a seed, a file reference: what a task needs,
 not the models) and yields one :class:`TaskResult` per task **in task order**, whichever

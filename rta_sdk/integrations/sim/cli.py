@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
+
+from rta_sdk.executor import add_executor_arguments, executor_from_args
 
 CONFIG_NAMES = ("learned", "idm", "SA", "GS", "DS", "D-Myopic", "ND-Myopic", "D-Nonmyopic",
                 "ND-Nonmyopic")
@@ -51,7 +54,7 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--faults", default="none,permanent,intermittent")
     g.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1")
     g.add_argument("--first-seed", type=int, default=0)
-    g.add_argument("--workers", type=int, default=2)
+    add_executor_arguments(g, default_workers=2)
     g.add_argument("--models", default=None)
     g.add_argument("--out", default="out/sim/grid.csv")
     g.set_defaults(func=_grid)
@@ -61,7 +64,7 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--out", required=True)
     c.add_argument("--routes", type=int, default=300, help="routes of 5 segments (2 drives each)")
     c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--workers", type=int, default=2)
+    add_executor_arguments(c, default_workers=2)
     c.add_argument("--models", default=None, help="model set with the policy (default: shipped)")
     c.add_argument("--frames-every", type=int, default=200,
                    help="keep every N-th nominal frame for the OOD VAE (0: none)")
@@ -73,7 +76,7 @@ def add_parser(sub: Any) -> None:
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--driver", default="expert", choices=("expert", "policy"))
     m.add_argument("--models", default=None, help="with --driver policy: the policy's set")
-    m.add_argument("--workers", type=int, default=2)
+    add_executor_arguments(m, default_workers=2)
     m.set_defaults(func=_demos)
 
     t = s.add_parser("routes", help="list the built-in tracks")
@@ -111,22 +114,28 @@ def _run(args: argparse.Namespace) -> int:
 
 def _grid(args: argparse.Namespace) -> int:
     _require()
-    from .grid import grid_tasks, run_grid, summarise, write_rows
+    from .grid import grid_tasks, run_grid, summarise, write_failures, write_rows
 
     tasks = grid_tasks(args.configs.split(","), args.routes.split(","), args.faults.split(","),
                        range(args.first_seed, args.first_seed + args.seeds), args.models)
     bar = _bar(len(tasks), "episodes")
-    rows = run_grid(tasks, args.workers, bar.update if bar else None)
+    failures: list[dict[str, Any]] = []
+    rows = run_grid(tasks, progress=bar.update if bar else None,
+                    executor=executor_from_args(args), failures=failures)
     if bar is not None:
         bar.close()
     write_rows(args.out, rows)
+    fail_path = Path(args.out).with_suffix(".failures.json")
+    write_failures(fail_path, failures)
     print(f"wrote {args.out} ({len(rows)} episodes)")
+    if failures:
+        print(f"rta sim grid: {len(failures)} episodes failed; see {fail_path}", file=sys.stderr)
     for s in summarise(rows):
         print(f"{s['config']:>12} {s['fault']:>12}: {s['runs']:3d} runs, {s['crashes']:2d} "
               f"crashes, {s['timeouts']:2d} timeouts, median time "
               f"{s['median_travel_time_s']:7.1f} s, switches {s['forward_switches']:.1f} fwd / "
               f"{s['reverse_switches']:.1f} rev, performant {100 * s['performant_share']:.0f} %")
-    return 0
+    return 1 if failures else 0
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -135,11 +144,12 @@ def _collect(args: argparse.Namespace) -> int:
 
     bar = _bar(args.routes, "routes")
     res = collect(args.out, args.routes, args.seed, args.workers, args.models,
-                  args.frames_every, bar.update if bar else None)
+                  args.frames_every, bar.update if bar else None,
+                  executor=executor_from_args(args))
     if bar is not None:
         bar.close()
     print(json.dumps(res, indent=2))
-    return 0
+    return 1 if res["failed_routes"] else 0
 
 
 def _demos(args: argparse.Namespace) -> int:
@@ -148,11 +158,12 @@ def _demos(args: argparse.Namespace) -> int:
 
     bar = _bar(args.segments, "segments")
     res = collect_demos(args.out, args.segments, args.seed, args.driver, args.models,
-                        args.workers, bar.update if bar else None)
+                        args.workers, bar.update if bar else None,
+                        executor=executor_from_args(args))
     if bar is not None:
         bar.close()
     print(json.dumps(res, indent=2))
-    return 0
+    return 1 if res["failed_segments"] else 0
 
 
 def _routes(args: argparse.Namespace) -> int:

@@ -28,15 +28,16 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rta_sdk.executor import Executor
 from rta_sdk.training.data import ControllerInfo, TableFormat, write_table
 
+from .grid import run_tasks, write_failures
 from .routes import Route, random_route
 from .scenarios import family
 from .schema import CAMERA_FAILED, CATEGORIES, STRUCTURAL, WEATHER, highway_schema
@@ -152,23 +153,21 @@ def collect(
     models_dir: str | None = None,
     frames_every: int = 200,
     progress: Callable[[int], None] | None = None,
+    *,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Run the campaign: ``routes`` random routes of five segments (10 drives each)."""
+    """Run the campaign: ``routes`` random routes of five segments (10 drives each), on
+    ``executor`` (default: ``workers`` local processes). Routes that failed on every attempt
+    are listed in ``failures.json`` in ``out``."""
     tasks = [CollectTask(seed * 1_000_003 + i, models_dir, frames_every) for i in range(routes)]
-    parts: list[dict[str, Any]] = []
-    if workers <= 1:
-        for t in tasks:
-            parts.append(_route_task(t))
-            if progress:
-                progress(1)
-    else:
-        with ProcessPoolExecutor(min(workers, 2)) as ex:
-            for part in ex.map(_route_task, tasks, chunksize=2):
-                parts.append(part)
-                if progress:
-                    progress(1)
+    failures: list[dict[str, Any]] = []
+    parts = run_tasks(_route_task, tasks, workers, progress, executor=executor,
+                      failures=failures)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    write_failures(out / "failures.json", failures)
+    if not parts:
+        raise RuntimeError(f"every one of {routes} routes failed; see {out / 'failures.json'}")
     fmt = table_format()
     rows = [r for p in parts for r in p["rows"]]
     write_table(out / "segments.csv", fmt, rows, EXTRA)
@@ -193,7 +192,7 @@ def collect(
             Image.fromarray(f).save(fdir / f"frame_{i:05d}.png")
     col = {c: float(np.mean([r[f"collision_{c}"] for r in rows])) for c in (PERFORMANT, SAFE)}
     return {"out": str(out), "rows": len(rows), "frames": len(frames), "collision_rate": col,
-            "seed": seed, "routes": routes}
+            "seed": seed, "routes": routes, "failed_routes": len(failures)}
 
 
 def _merge(ds: list[dict[tuple[int, float, float, float], float]]) -> list[list[Any]]:

@@ -15,15 +15,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rta_sdk.executor import Executor
+
 from .camera import Camera
 from .drivers import EXPERT, RuleDriver
+from .grid import run_tasks, write_failures
 from .policy import HISTORY, SCALARS, LearnedPolicy, policy_scalars
 from .routes import random_segment
 from .scenarios import family
@@ -92,21 +94,18 @@ def collect_demos(
     models_dir: str | None = None,
     workers: int = 2,
     progress: Callable[[int], None] | None = None,
+    *,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Drive ``segments`` random segments and save frames and labels to ``out`` (.npz)."""
+    """Drive ``segments`` random segments and save frames and labels to ``out`` (.npz), on
+    ``executor`` (default: ``workers`` local processes); segments that failed on every
+    attempt are listed in ``OUT.failures.json``."""
     tasks = [DemoTask(seed * 100_000 + i, driver, models_dir) for i in range(segments)]
-    parts: list[dict[str, np.ndarray]] = []
-    if workers <= 1:
-        for t in tasks:
-            parts.append(_segment(t))
-            if progress:
-                progress(1)
-    else:
-        with ProcessPoolExecutor(min(workers, 2)) as ex:
-            for part in ex.map(_segment, tasks, chunksize=4):
-                parts.append(part)
-                if progress:
-                    progress(1)
+    failures: list[dict[str, Any]] = []
+    parts = run_tasks(_segment, tasks, workers, progress, executor=executor, failures=failures)
+    write_failures(Path(out).with_suffix(".failures.json"), failures)
+    if not parts:
+        raise RuntimeError(f"every one of {segments} segments failed")
     starts, n = [], 0
     for p in parts:
         starts.append(np.full(len(p["accel"]), n, dtype=np.int64))
@@ -132,4 +131,5 @@ def collect_demos(
         "seed": seed,
         "crashed_segments": int(sum(crashed)),
         "lane_change_share": float(np.mean(data["lane"] != 1)),
+        "failed_segments": len(failures),
     }

@@ -1,19 +1,25 @@
-"""Grids of episodes (configurations x routes x fault modes x seeds), in up to two processes.
+"""Grids of episodes (configurations x routes x fault modes x seeds) on any executor.
 
 Every task is one :func:`~.testbed.run_episode` call; common random numbers come from the
 seed (the same seed gives every configuration the same route, traffic, weather and faults).
+Tasks run through :mod:`rta_sdk.executor` (local processes, Ray, or in process), results in
+task order whatever the executor; an episode that failed on every attempt is reported in
+``failures``, never dropped silently.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rta_sdk.executor import Executor, make_executor
 
 from .testbed import run_episode
 
@@ -40,21 +46,60 @@ def grid_tasks(configs: Sequence[str], routes: Sequence[str], faults: Sequence[s
             for s in seeds for r in routes for f in faults for c in configs]
 
 
-def run_grid(tasks: Sequence[GridTask], workers: int = 2,
-             progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
-    rows: list[dict[str, Any]] = []
-    if workers <= 1:
-        for t in tasks:
-            rows.append(_one(t))
-            if progress:
-                progress(1)
-        return rows
-    with ProcessPoolExecutor(min(workers, 2)) as ex:
-        for row in ex.map(_one, tasks, chunksize=1):
-            rows.append(row)
-            if progress:
-                progress(1)
-    return rows
+def run_grid(
+    tasks: Sequence[GridTask],
+    workers: int = 2,
+    progress: Callable[[int], None] | None = None,
+    *,
+    executor: Executor | None = None,
+    failures: list[dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per episode, in task order. ``executor`` (default: ``workers`` local
+    processes) runs them. An episode that failed on every attempt goes to ``failures`` (its
+    task, error and attempts) when a list is given; without one, any failure raises
+    :class:`RuntimeError` once the grid is done."""
+    return run_tasks(_one, tasks, workers, progress, executor=executor, failures=failures)
+
+
+T = Any
+
+
+def run_tasks(
+    fn: Callable[[T], dict[str, Any]],
+    tasks: Sequence[T],
+    workers: int,
+    progress: Callable[[int], None] | None,
+    *,
+    executor: Executor | None = None,
+    failures: list[dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """``fn`` over ``tasks`` on ``executor`` (the testbed's campaigns share this)."""
+    ex = executor if executor is not None else make_executor("local", max(1, workers))
+    out: list[dict[str, Any]] = []
+    lost: list[dict[str, Any]] = []
+    for r in ex.run(fn, tasks):
+        if r.ok and r.value is not None:
+            out.append(r.value)
+        else:
+            lost.append({**dataclasses.asdict(r.task), "error": r.error, "attempts": r.attempts})
+        if progress:
+            progress(1)
+    if failures is not None:
+        failures.extend(lost)
+    elif lost:
+        raise RuntimeError(f"{len(lost)} of {len(tasks)} tasks failed: {lost[0]['error']}")
+    return out
+
+
+def write_failures(path: str | Path, failures: Sequence[dict[str, Any]]) -> None:
+    """``failures.json`` (removed when there are none, so that a rerun does not show old
+    ones)."""
+    p = Path(path)
+    if failures:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(list(failures), indent=2) + "\n", encoding="utf-8")
+    elif p.exists():
+        p.unlink()
 
 
 def write_rows(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
