@@ -61,3 +61,21 @@ def test_sim_grid_command_on_the_inline_executor(route: str, tmp_path: Path, cap
     assert len(rows) == 1 and rows[0]["config"] == "idm"
     assert not out.with_suffix(".failures.json").exists()
     assert "1 episodes" in capsys.readouterr().out
+
+
+def test_sim_demo_writes_records_and_mcap(route: str, tmp_path: Path, capsys) -> None:
+    pytest.importorskip("mcap")
+    from mcap.reader import make_reader
+
+    from rta_sdk.records import read_records
+
+    rec, out = tmp_path / "demo.jsonl", tmp_path / "demo.mcap"
+    argv = ["sim", "demo", "--route", route, "--gif", "", "--records", str(rec),
+            "--mcap", str(out)]
+    assert main(argv) == 0
+    records = list(read_records(str(rec)))
+    assert len(records) > 100  # one per step
+    with out.open("rb") as fh:
+        topics = [ch.topic for _, ch, _ in make_reader(fh).iter_messages()]
+    assert len(topics) >= len(records) and "/rta/controller" in topics
+    assert f"wrote {out}" in capsys.readouterr().out

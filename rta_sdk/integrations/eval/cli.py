@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -165,27 +164,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def export_mcap(records: str, mcap: str, prog: str) -> int:
-    """``records`` (JSON Lines) as MCAP through the exporter plug-in ``mcap`` (entry point
-    group ``rta_sdk.record_exporters``, extra ``mcap``): adapters do not import each other.
-    Returns an exit code: 0 written, 1 some records skipped, 2 nothing written."""
-    from importlib import metadata
+    """``records`` as MCAP (:func:`rta_sdk.records.export_records`); an exit code."""
+    from rta_sdk.records import export_records
 
-    from rta_sdk import RtaError
-
-    eps = [e for e in metadata.entry_points(group="rta_sdk.record_exporters") if e.name == "mcap"]
-    try:
-        if not eps:
-            raise ImportError("no MCAP exporter is installed")
-        export = eps[0].load()
-    except ImportError as exc:
-        print(f"{prog}: --mcap: {exc}: pip install 'rta-sdk[mcap]'", file=sys.stderr)
-        return 2
-    try:
-        summary = export(records, mcap)
-    except RtaError as exc:
-        print(f"{prog}: --mcap: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {mcap} ({summary.written} records, {sum(summary.messages.values())} messages)")
-    for p in summary.problems:
-        print(f"{prog}: --mcap: skipped {p}", file=sys.stderr)
-    return 2 if summary.written == 0 else (1 if summary.skipped else 0)
+    return export_records(records, mcap, prog)

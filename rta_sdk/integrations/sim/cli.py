@@ -35,6 +35,10 @@ def add_parser(sub: Any) -> None:
     d.add_argument("--gif", default="rta-sim-demo.gif", help="output GIF ('' for none)")
     d.add_argument("--every", type=int, default=6, help="one GIF frame every N steps")
     d.add_argument("--models", default=None, help="model set folder (default: shipped)")
+    d.add_argument("--records", default=None,
+                   help="write the drive's decision records, one per step (JSON Lines)")
+    d.add_argument("--mcap", default=None,
+                   help="the drive's decision records as MCAP for Foxglove (extra: mcap)")
     d.set_defaults(func=_demo)
 
     r = s.add_parser("run", help="one episode; prints its result row")
@@ -190,4 +194,4 @@ def _demo(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     return run_demo(args.route, args.config, args.fault, args.seed, (w[0], w[1], w[2]),
-                    args.gif, args.every, args.models)
+                    args.gif, args.every, args.models, args.records, args.mcap)

@@ -9,6 +9,7 @@ the camera's age, the decision's reason and the planner's last advice.
 from __future__ import annotations
 
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -130,8 +131,27 @@ class Animator:
 
 def run_demo(route: str, config: str, fault: str, seed: int,
              weather: tuple[float, float, float], gif: str, every: int,
-             models_dir: str | None) -> int:
-    spec = EpisodeSpec(config=config, fault=fault, seed=seed, route=route, start_weather=weather)
+             models_dir: str | None, records: str | None = None, mcap: str | None = None) -> int:
+    """One episode, its decision timeline printed; a GIF, decision records (JSON Lines, one
+    per step) and their MCAP export when asked for. Returns an exit code."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = records or (str(Path(tmp) / "records.jsonl") if mcap else None)
+        code = _drive(route, config, fault, seed, weather, gif, every, models_dir, path)
+        if mcap and path:
+            from rta_sdk.records import export_records
+
+            code = max(code, export_records(path, mcap, "rta sim demo"))
+    return code
+
+
+def _drive(route: str, config: str, fault: str, seed: int,
+           weather: tuple[float, float, float], gif: str, every: int,
+           models_dir: str | None, records: str | None) -> int:
+    overrides: tuple[tuple[str, Any], ...] = ()
+    if records:  # the arbiter's own writer: one record per step, closed with the arbiter
+        overrides = (("records", {"path": records, "every_step": True, "mode": "truncate"}),)
+    spec = EpisodeSpec(config=config, fault=fault, seed=seed, route=route, start_weather=weather,
+                       overrides=overrides)
     ep = Episode(spec, models_for(models_dir))
     anim = Animator(every) if gif else None
     last = {"controller": "", "shadow": None, "reason": ""}
@@ -160,7 +180,10 @@ def run_demo(route: str, config: str, fault: str, seed: int,
         if anim is not None:
             anim(fr)
 
-    res = ep.run(on_step)
+    try:
+        res = ep.run(on_step)
+    finally:
+        ep.arbiter.close()  # the records flushed before they are exported
     outcome = "completed" if res.completed else ("collision" if res.collision else "timeout")
     print(f"\n{outcome} in {res.travel_time_s:.1f} s ({res.route_completion * 100:.0f} % of "
           f"{res.route_length_m:.0f} m), {res.forward_switches} forward / "
