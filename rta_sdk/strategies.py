@@ -38,3 +38,15 @@ STRATEGY_TABLE: dict[str, StrategySpec] = {
     "d-nonmyopic": StrategySpec("d-nonmyopic", True, "planner", True),
     "nd-nonmyopic": StrategySpec("nd-nonmyopic", True, "planner", False),
 }
+
+# The paper's names for its switching configurations and ablations (section 4), for
+# evaluation harnesses; each adds its own names for the two single-controller baselines.
+PAPER_CONFIGURATIONS: dict[str, str] = {
+    "SA": "simplex",
+    "GS": "greedy-simplex",
+    "DS": "dynamic-simplex",
+    "D-Myopic": "d-myopic",
+    "ND-Myopic": "nd-myopic",
+    "D-Nonmyopic": "d-nonmyopic",
+    "ND-Nonmyopic": "nd-nonmyopic",
+}

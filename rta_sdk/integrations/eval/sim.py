@@ -29,20 +29,11 @@ from rta_sdk import Arbiter, Assessment, Observation, Verdict
 from rta_sdk.artifacts import ModelSet
 from rta_sdk.config import config_from_mapping, route_from_labels
 from rta_sdk.records import RecordWriter
+from rta_sdk.strategies import PAPER_CONFIGURATIONS
 from rta_sdk.training.data import SPEED_MAX_MPS, outcome_rows, read_segments
 
 STEP_S = 0.1
-CONFIGS = {
-    "LBC": "performant-only",
-    "AP": "safety-only",
-    "SA": "simplex",
-    "GS": "greedy-simplex",
-    "DS": "dynamic-simplex",
-    "D-Myopic": "d-myopic",
-    "ND-Myopic": "nd-myopic",
-    "D-Nonmyopic": "d-nonmyopic",
-    "ND-Nonmyopic": "nd-nonmyopic",
-}
+CONFIGS = {"LBC": "performant-only", "AP": "safety-only", **PAPER_CONFIGURATIONS}
 PAPER_CONFIGS = ("LBC", "AP", "SA", "GS", "DS")
 ABLATION = ("D-Myopic", "ND-Myopic", "D-Nonmyopic", "ND-Nonmyopic")
 

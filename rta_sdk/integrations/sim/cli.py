@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from rta_sdk.executor import add_executor_arguments, executor_from_args
+from rta_sdk.strategies import PAPER_CONFIGURATIONS
 
-CONFIG_NAMES = ("learned", "idm", "SA", "GS", "DS", "D-Myopic", "ND-Myopic", "D-Nonmyopic",
-                "ND-Nonmyopic")
+CONFIG_NAMES = ("learned", "idm", *PAPER_CONFIGURATIONS)
 FAULTS = ("none", "permanent", "intermittent", "blur", "dropout")
 
 

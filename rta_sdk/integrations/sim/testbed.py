@@ -36,6 +36,7 @@ from rta_sdk.clock import ManualClock
 from rta_sdk.config import RouteSegment, RtaConfig, config_from_mapping
 from rta_sdk.monitors import FaultClass, MonitorBank
 from rta_sdk.monitors.image import BlurMonitor, OcclusionMonitor
+from rta_sdk.strategies import PAPER_CONFIGURATIONS
 
 from .camera import Camera
 from .drivers import SAFETY, Command, RuleDriver
@@ -48,17 +49,7 @@ from .weather import Weather, WeatherProcess, random_weather
 
 DT_S = 0.1
 PERFORMANT, SAFE = "learned", "idm"
-CONFIGS = {
-    "learned": "performant-only",
-    "idm": "safety-only",
-    "SA": "simplex",
-    "GS": "greedy-simplex",
-    "DS": "dynamic-simplex",
-    "D-Myopic": "d-myopic",
-    "ND-Myopic": "nd-myopic",
-    "D-Nonmyopic": "d-nonmyopic",
-    "ND-Nonmyopic": "nd-nonmyopic",
-}
+CONFIGS = {"learned": "performant-only", "idm": "safety-only", **PAPER_CONFIGURATIONS}
 PAPER_CONFIGS = ("learned", "idm", "SA", "GS", "DS")
 IMAGE_MONITORS = ("occlusion", "blur", "ood")
 BLUR_THRESHOLD = 200.0  # Laplacian variance; docs/sim.md: sharp frames >= 370, blurred <= 125
