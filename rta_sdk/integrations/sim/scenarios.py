@@ -16,6 +16,7 @@ Adding a family: subclass :class:`Family`, implement ``network``, ``labels`` and
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -422,8 +423,9 @@ class SegmentWorld:
         return self.family.in_junction(self)
 
 
-class Family:
-    """A scenario family: road network, labels, traffic population."""
+class Family(ABC):
+    """A scenario family: road network, labels, traffic population (a subclass implements the
+    four abstract methods; see docs/sim.md, "Adding a scenario family")."""
 
     name: ClassVar[str] = ""
     road_type: ClassVar[int] = 0
@@ -431,21 +433,24 @@ class Family:
     speed_limit_mps: ClassVar[float] = 30.0
     _networks: ClassVar[dict[Any, Any]] = {}
 
+    @abstractmethod
     def network(self, spec: SegmentSpec) -> Any:
-        raise NotImplementedError
+        """The highway-env road network of this segment (cache it in ``_networks``)."""
 
+    @abstractmethod
     def labels(self, spec: SegmentSpec) -> dict[str, float]:
-        raise NotImplementedError
+        """The segment's structural labels (road type, curvature, right of way)."""
 
+    @abstractmethod
     def route(self, spec: SegmentSpec, rng: np.random.Generator) -> tuple[list[LaneIndex], float]:
         """The ego's lanes and its start position along them [m]."""
-        raise NotImplementedError
 
     def make_road(self, network: Any, rng: np.random.Generator) -> Any:
         return road_classes()[0](network=network, np_random=rng, record_history=False)
 
+    @abstractmethod
     def populate(self, world: SegmentWorld) -> None:
-        raise NotImplementedError
+        """The traffic at the segment's start."""
 
     def maintain(self, world: SegmentWorld) -> None:
         """Called before every step: spawn and cull traffic."""
