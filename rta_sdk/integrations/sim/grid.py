@@ -61,12 +61,10 @@ def run_grid(
     return run_tasks(_one, tasks, workers, progress, executor=executor, failures=failures)
 
 
-T = Any
-
 
 def run_tasks(
-    fn: Callable[[T], dict[str, Any]],
-    tasks: Sequence[T],
+    fn: Callable[[Any], dict[str, Any]],
+    tasks: Sequence[Any],
     workers: int,
     progress: Callable[[int], None] | None,
     *,
