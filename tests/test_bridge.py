@@ -143,7 +143,10 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
             bad.put("rta/vehicle/observation", payload)
         bad.put("rta/controller/performant/command", b"[" * 5000)  # issue 14: ended it too
         bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
-        bad.put("rta/controller/performant/command", cmd_msg("performant", 0))  # out of order
+        # out of order, within one session of its own: the controller's own last command may
+        # be older than its maximum age by now on a loaded machine (a stale-reset, accepted)
+        bad.put("rta/controller/performant/command", cmd_msg("performant", 7, session="probe"))
+        bad.put("rta/controller/performant/command", cmd_msg("performant", 6, session="probe"))
         bad.put("rta/controller/nobody/command", cmd_msg("nobody", 1))
         want = {
             "observation:malformed": 2,
