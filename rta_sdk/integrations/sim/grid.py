@@ -32,11 +32,16 @@ class GridTask:
     seed: int
     models_dir: str | None = None
     monitors: tuple[str, ...] = ("occlusion", "blur")
+    # configuration overrides (``testbed_config_mapping`` keys), e.g. (("reward", {...}),)
+    overrides: tuple[tuple[str, Any], ...] = ()
+    # columns put in front of the episode's row (a study's part, scenario, variant)
+    tags: tuple[tuple[str, str], ...] = ()
 
 
 def _one(task: GridTask) -> dict[str, Any]:
-    return run_episode(task.config, task.seed, task.fault, task.route, task.models_dir,
-                       monitors=task.monitors)
+    row = run_episode(task.config, task.seed, task.fault, task.route, task.models_dir,
+                      monitors=task.monitors, overrides=task.overrides)
+    return {**dict(task.tags), **row}
 
 
 def grid_tasks(configs: Sequence[str], routes: Sequence[str], faults: Sequence[str],

@@ -127,9 +127,13 @@ class EpisodeResult:
     forward_switches: int = 0
     reverse_switches: int = 0
     performant_share: float = 0.0
+    time_learned_s: float = 0.0
+    time_idm_s: float = 0.0
     cold_handovers: int = 0
     planner_decisions: int = 0
     planner_ms_mean: float = 0.0
+    planner_ms_p99: float = 0.0
+    planner_iterations_mean: float = 0.0
     faults: int = 0
     detection_delays_frames: list[int] = field(default_factory=list)
     missed_faults: int = 0
@@ -306,6 +310,7 @@ class Episode:
         detected: set[int] = set()
         seen_faults: set[int] = set()
         planner_ms: list[float] = []
+        planner_iters: list[int] = []
         last_advice = None
         for k, seg in enumerate(self.route.segments):
             world = family(seg.family).build(
@@ -369,6 +374,7 @@ class Episode:
                 if d.planner is not None and d.planner.done and d.planner is not last_advice:
                     last_advice = d.planner
                     planner_ms.append(d.planner.elapsed_ms)
+                    planner_iters.append(d.planner.iterations)
                 cmd = self._drive(world, d, image, t, res)
                 if d.controller == PERFORMANT:
                     learned_steps += 1
@@ -408,8 +414,13 @@ class Episode:
         res.forward_switches = self.arbiter.forward_switches
         res.reverse_switches = self.arbiter.reverse_switches
         res.performant_share = learned_steps / max(res.steps, 1)
+        res.time_learned_s = round(learned_steps * DT_S, 2)
+        res.time_idm_s = round((res.steps - learned_steps) * DT_S, 2)
         res.planner_decisions = len(planner_ms)
-        res.planner_ms_mean = float(np.mean(planner_ms)) if planner_ms else 0.0
+        if planner_ms:
+            res.planner_ms_mean = float(np.mean(planner_ms))
+            res.planner_ms_p99 = float(np.percentile(planner_ms, 99))
+            res.planner_iterations_mean = float(np.mean(planner_iters))
         res.wall_s = time.perf_counter() - wall0
         res.steps_per_s = res.steps / max(res.wall_s, 1e-9)
         return res
