@@ -14,8 +14,9 @@ pytest.importorskip("highway_env")
 from rta_sdk.cli import main
 from rta_sdk.executor import InlineExecutor, LocalExecutor
 from rta_sdk.integrations.sim.grid import GridTask, run_grid
+from rta_sdk.integrations.sim.testbed import HOST_COLUMNS
 
-WALL = ("wall_s", "steps_per_s")
+WALL = HOST_COLUMNS
 ROUTE = {"name": "short", "segments": [
     {"family": "highway", "lanes": 3, "density": 4, "hazard": "brake", "length_m": 200},
     {"family": "merge", "density": 3},

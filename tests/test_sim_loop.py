@@ -9,6 +9,7 @@ pytest.importorskip("highway_env")
 from rta_sdk import Reason, Verdict
 from rta_sdk.integrations.sim.routes import Route, SegmentSpec
 from rta_sdk.integrations.sim.testbed import (
+    HOST_COLUMNS,
     Episode,
     EpisodeSpec,
     models_for,
@@ -18,7 +19,7 @@ from rta_sdk.integrations.sim.testbed import (
 SHORT = Route("short", (SegmentSpec("highway", density=4, lanes=3, hazard="brake",
                                     length_m=220.0),
                         SegmentSpec("roundabout", density=3, exit="east")))
-WALL = ("wall_s", "steps_per_s")
+WALL = HOST_COLUMNS
 
 
 def _row(**kw):

@@ -17,20 +17,28 @@ from typing import Any
 __all__ = [
     "CONFIGS",
     "FAULT_MODES",
+    "HOST_COLUMNS",
     "TRACKS",
     "Episode",
     "EpisodeResult",
     "EpisodeSpec",
     "Route",
     "SegmentSpec",
+    "StudyPlan",
     "highway_schema",
     "random_route",
     "run_episode",
+    "run_study",
     "testbed_config_mapping",
+    "write_report",
 ]
 
 _WHERE = {
     "CONFIGS": "testbed",
+    "HOST_COLUMNS": "testbed",
+    "StudyPlan": "study",
+    "run_study": "study",
+    "write_report": "report",
     "Episode": "testbed",
     "EpisodeResult": "testbed",
     "EpisodeSpec": "testbed",

@@ -41,7 +41,31 @@ def add_parser(sub: Any) -> None:
                    help="the drive's decision records as MCAP for Foxglove (extra: mcap)")
     d.set_defaults(func=_demo)
 
-    r = s.add_parser("run", help="one episode; prints its result row")
+    x = s.add_parser("run", help="the paper's experiments in closed loop: configurations x "
+                     "scenario families x fault modes x seeds, ablation, sensitivity, planner "
+                     "cost (docs/results-closed-loop.md)")
+    x.add_argument("--out", default="out/closed-loop", help="results folder")
+    x.add_argument("--parts", default="main", help="comma list of main, ablation, "
+                   "sensitivity, planner, or 'all'")
+    x.add_argument("--seeds", type=int, default=30, help="episodes per cell of the main part")
+    x.add_argument("--study-seeds", type=int, default=10,
+                   help="episodes per cell of the ablation, sensitivity and planner parts")
+    x.add_argument("--first-seed", type=int, default=0)
+    x.add_argument("--families", default="highway,merge,roundabout,intersection")
+    x.add_argument("--faults", default="none,permanent,intermittent")
+    x.add_argument("--quick", action="store_true", help="a small grid of every part "
+                   "(two families, one seed) for CI and a first look")
+    add_executor_arguments(x, default_workers=2)
+    x.add_argument("--models", default=None)
+    x.add_argument("--no-report", action="store_true", help="skip `rta sim report` after")
+    x.set_defaults(func=_study)
+
+    o = s.add_parser("report", help="rebuild the tables, tests, verdicts and plots of a "
+                     "`rta sim run` folder")
+    o.add_argument("dir")
+    o.set_defaults(func=_report)
+
+    r = s.add_parser("episode", help="one episode; prints its result row")
     r.add_argument("--config", default="DS", choices=CONFIG_NAMES)
     r.add_argument("--fault", default="none", choices=FAULTS)
     r.add_argument("--seed", type=int, default=0)
@@ -50,7 +74,7 @@ def add_parser(sub: Any) -> None:
                    "blur, ood")
     r.add_argument("--models", default=None)
     r.add_argument("--json", action="store_true")
-    r.set_defaults(func=_run)
+    r.set_defaults(func=_episode)
 
     g = s.add_parser("grid", help="configurations x routes x faults x seeds, into a CSV")
     g.add_argument("--configs", default="learned,idm,SA,GS,DS")
@@ -101,7 +125,7 @@ def _require() -> None:
     require("highway_env", "sim")
 
 
-def _run(args: argparse.Namespace) -> int:
+def _episode(args: argparse.Namespace) -> int:
     _require()
     from .testbed import run_episode
 
@@ -113,6 +137,67 @@ def _run(args: argparse.Namespace) -> int:
     else:
         for k, v in row.items():
             print(f"{k:>24}: {v}")
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    _require()
+    import dataclasses
+
+    from rta_sdk.errors import ConfigError
+
+    from .study import PARTS, QUICK_PLAN, StudyPlan, run_study
+
+    try:
+        if args.quick:
+            plan = dataclasses.replace(QUICK_PLAN, first_seed=args.first_seed,
+                                       models_dir=args.models)
+        else:
+            parts = PARTS if args.parts == "all" else tuple(p for p in args.parts.split(",") if p)
+            plan = StudyPlan(parts=parts, seeds=args.seeds, study_seeds=args.study_seeds,
+                             first_seed=args.first_seed,
+                             families=tuple(f for f in args.families.split(",") if f),
+                             faults=tuple(f for f in args.faults.split(",") if f),
+                             models_dir=args.models)
+    except ConfigError as e:
+        print(f"rta sim run: {e}", file=sys.stderr)
+        return 2
+    from .study import study_tasks
+
+    bar = _bar(len(study_tasks(plan)), "episodes")
+    rec = run_study(args.out, plan, executor=executor_from_args(args),
+                    progress=bar.update if bar else None)
+    if bar is not None:
+        bar.close()
+    print(f"wrote {args.out}/episodes.csv ({rec['episodes']} episodes, {rec['wall_s']:.0f} s)")
+    if not args.no_report and rec["episodes"]:
+        _print_report(args.out)
+    if rec["failed"]:
+        print(f"rta sim run: {rec['failed']} episodes failed; see {args.out}/failures.json",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print_report(study_dir: str) -> None:
+    from .report import write_report
+
+    res = write_report(study_dir)
+    for v in res["verdicts"]:
+        print(f"claim {v['claim']}: {v['verdict'].upper()}")
+        for e in v["evidence"]:
+            print(f"    {e}")
+    print(f"wrote {study_dir}/report.md, summary.csv, tests.json, verdicts.json and "
+          f"{len(res['plots'])} plots")
+
+
+def _report(args: argparse.Namespace) -> int:
+    _require()
+    if not (Path(args.dir) / "episodes.csv").is_file():
+        print(f"rta sim report: {args.dir}/episodes.csv not found (write it with "
+              "`rta sim run --out DIR`)", file=sys.stderr)
+        return 2
+    _print_report(args.dir)
     return 0
 
 

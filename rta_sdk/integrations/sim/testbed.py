@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from rta_sdk import Arbiter, Assessment, Decision, Observation, Verdict
-from rta_sdk.clock import ManualClock
+from rta_sdk.clock import SYSTEM_CLOCK, ManualClock
 from rta_sdk.config import RouteSegment, RtaConfig, config_from_mapping
 from rta_sdk.monitors import FaultClass, MonitorBank
 from rta_sdk.monitors.image import BlurMonitor, OcclusionMonitor
@@ -54,6 +54,8 @@ PAPER_CONFIGS = ("learned", "idm", "SA", "GS", "DS")
 IMAGE_MONITORS = ("occlusion", "blur", "ood")
 BLUR_THRESHOLD = 200.0  # Laplacian variance; docs/sim.md: sharp frames >= 370, blurred <= 125
 CAMERA_MAX_AGE_MS = 250.0  # two frames late is stale
+# the columns of a row measured on the host's clock: the rest is a function of the arguments
+HOST_COLUMNS = ("wall_s", "steps_per_s", "planner_ms_mean", "planner_ms_p99")
 
 
 def testbed_config_mapping(strategy: str, route: Sequence[RouteSegment] = (), seed: int = 0,
@@ -261,8 +263,12 @@ class Episode:
         if self.config.strategy in ("dynamic-simplex", "d-nonmyopic", "nd-nonmyopic"):
             from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
 
+            # the search runs on the host's monotonic clock: its budget and its cost are
+            # compute time (the testbed's default budget is an iteration count, so decisions
+            # do not depend on the host); the arbiter runs on simulation time
             planner = DynamicSimplexPlanner(self.config, self.schema, self.models.surrogate,
-                                            generative=self.models.generative, clock=self.clock)
+                                            generative=self.models.generative,
+                                            clock=SYSTEM_CLOCK)
         self.arbiter = Arbiter(self.config, schema=self.schema, surrogate=surrogate,
                                planner=planner, clock=self.clock)
         mons: dict[str, Any] = {}
@@ -490,7 +496,7 @@ def run_episode(config: str = "DS", seed: int = 0, fault: str = "none",
 
     ``config``: one of :data:`CONFIGS`; ``fault``: none, permanent, intermittent, blur or
     dropout; ``route``: a built-in track, ``random-SEED`` or a route file. Same arguments,
-    same row (apart from the wall-clock fields ``wall_s`` and ``steps_per_s``).
+    same row (apart from the host-clock fields, :data:`HOST_COLUMNS`).
     """
     spec = EpisodeSpec(config=config, fault=fault, seed=seed, route=route, **kwargs)
     return Episode(spec, models_for(models_dir)).run().row()
