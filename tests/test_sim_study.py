@@ -50,7 +50,7 @@ def test_every_part_has_its_variants() -> None:
     by_part: dict[str, set[tuple[str, str]]] = {}
     for t in tasks:
         by_part.setdefault(dict(t.tags)["part"], set()).add((t.config, dict(t.tags)["variant"]))
-    assert {c for c, _ in by_part["ablation"]} == set(ABLATION_CONFIGS)
+    assert {c for c, _ in by_part["ablation"]} == {"GS", "DS", *ABLATION_CONFIGS}
     assert len(by_part["sensitivity"]) == 9
     assert {v for _, v in by_part["planner"]} == {n for n, _ in planner_variants()}
     sens = [t for t in tasks if dict(t.tags)["part"] == "sensitivity"]

@@ -147,7 +147,7 @@ def cell(rs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     fwd = [float(r["forward_switches"]) for r in rs]
     inf = [r["infraction_score"] for r in rs]
     plan = [r["planner_ms_mean"] for r in rs if r.get("planner_decisions", 0) > 0]
-    p99 = [r["planner_ms_p99"] for r in rs if r.get("planner_decisions", 0) > 0]
+    p99 = [r.get("planner_ms_p99", math.nan) for r in rs if r.get("planner_decisions", 0) > 0]
     out: dict[str, Any] = {
         "runs": len(rs),
         "failures": int(sum(fails)),
@@ -168,9 +168,11 @@ def cell(rs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "mean_reverse_ci": bootstrap_ci(rev, np.mean),
         "performant_share": float(np.mean([r["performant_share"] for r in rs])) if rs
         else math.nan,
-        "time_learned_s": float(np.mean([r["time_learned_s"] for r in rs])) if rs
+        # (grids written before these columns existed have none)
+        "time_learned_s": float(np.mean([r.get("time_learned_s", math.nan) for r in rs]))
+        if rs else math.nan,
+        "time_idm_s": float(np.mean([r.get("time_idm_s", math.nan) for r in rs])) if rs
         else math.nan,
-        "time_idm_s": float(np.mean([r["time_idm_s"] for r in rs])) if rs else math.nan,
         "planner_ms_mean": float(np.mean(plan)) if plan else math.nan,
         "planner_ms_p99": float(np.max(p99)) if p99 else math.nan,
         "planner_decisions": float(np.mean([r.get("planner_decisions", 0) for r in rs]))
@@ -346,6 +348,9 @@ def claim_switching(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, An
 
 def verdicts(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]]
              ) -> list[dict[str, Any]]:
+    """The three claims, judged on the main part (none without one)."""
+    if not select(rows, part="main"):
+        return []
     return [claim_safety(rows, tests), claim_speed(rows), claim_switching(rows, tests)]
 
 
@@ -532,7 +537,9 @@ def _markdown(rows: Sequence[dict[str, Any]], summ: Sequence[dict[str, Any]],
                                      f"{study['workers']} {study['executor']} workers "
                                      f"(load {study.get('load_average_start')})"
                                      if study else "") + ".", "",
-          "## Verdicts", "", "| claim | verdict | evidence |", "|---|---|---|"]
+          ]
+    if ver:
+        md += ["## Verdicts", "", "| claim | verdict | evidence |", "|---|---|---|"]
     for v in ver:
         md.append(f"| {v['claim']} | **{v['verdict']}** | {'; '.join(v['evidence'])} |")
     parts = sorted({r["part"] for r in rows})

@@ -4,7 +4,8 @@ A study is four parts, each a grid of episodes on the testbed (docs/results-clos
 
 - ``main``: the five configurations (learned alone, IDM alone, SA, GS, DS) x the four scenario
   families x the three fault modes (none, permanent, intermittent) x ``seeds`` episodes;
-- ``ablation``: D-/ND-Myopic and D-/ND-Nonmyopic under intermittent faults;
+- ``ablation``: D-/ND-Myopic and D-/ND-Nonmyopic under intermittent faults, beside GS and DS
+  on the same seeds (their rows repeat the main part's: a check of common random numbers);
 - ``sensitivity``: DS with a2 = 1 and a1, a3 in {0, 0.5, 1}, under intermittent faults;
 - ``planner``: DS with the search bounded by 100/500/1000/2000 iterations, or by 1/5/10/20 ms
   of wall-clock time per decision, under intermittent faults.
@@ -100,7 +101,7 @@ def _main(plan: StudyPlan, seeds: Sequence[int]) -> list[GridTask]:
 
 def _ablation(plan: StudyPlan, seeds: Sequence[int]) -> list[GridTask]:
     return [_task(plan, "ablation", c, fam, STUDY_FAULT, s)
-            for s in seeds for fam in plan.families for c in ABLATION_CONFIGS]
+            for s in seeds for fam in plan.families for c in ("GS", "DS", *ABLATION_CONFIGS)]
 
 
 def sensitivity_variant(a1: float, a3: float) -> str:
