@@ -119,6 +119,8 @@ class EpisodeResult:
     completed: bool = False
     collision: bool = False
     collided_with: str = ""
+    last_controller: str = ""  # in charge at the last step (for a crash: at the collision)
+    crash_segment: str = ""  # the family of the segment a crash happened in
     timeout: bool = False
     travel_time_s: float = 0.0
     distance_m: float = 0.0
@@ -384,6 +386,7 @@ class Episode:
                 cmd = self._drive(world, d, image, t, res)
                 if d.controller == PERFORMANT:
                     learned_steps += 1
+                res.last_controller = d.controller
                 world.ego.apply(cmd.accel_mps2, cmd.lane_change)
                 world.step(DT_S)
                 t += DT_S
@@ -405,6 +408,7 @@ class Episode:
             if res.collision:
                 other = _collided_with(world)
                 res.collided_with = other
+                res.crash_segment = seg.family
                 break
             if res.timeout:
                 break
