@@ -342,6 +342,12 @@ def claim_switching(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, An
           f"{t['reverse_baseline']:.2f} per episode (Wilcoxon, DS fewer: p = "
           f"{t['wilcoxon_reverse_DS_fewer']:.3g}); failures DS {t['failures_DS']} vs GS "
           f"{t['failures_baseline']} (DS more: p = {t['fisher_DS_more']:.3g})"]
+    # per family too: where the domain rules forbid DS a reverse switch (and GS, which has
+    # none, may switch back), fewer switches say nothing about the planner
+    for tt in tests:
+        if tt["fault"] == "intermittent" and tt["baseline"] == "GS" and tt["scenario"] != "all":
+            ev.append(f"{tt['scenario']}: DS {tt['reverse_DS']:.2f} vs GS "
+                      f"{tt['reverse_baseline']:.2f} (two-sided p = {tt['wilcoxon_reverse']:.3g})")
     return {"claim": "3: fewer reverse switches than GS, no more failures",
             "verdict": verdict, "evidence": ev}
 
