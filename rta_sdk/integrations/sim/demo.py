@@ -183,7 +183,8 @@ def _drive(route: str, config: str, fault: str, seed: int,
     try:
         res = ep.run(on_step)
     finally:
-        ep.arbiter.close()  # the records flushed before they are exported
+        if ep.arbiter is not None:
+            ep.arbiter.close()  # the records flushed before they are exported
     outcome = "completed" if res.completed else ("collision" if res.collision else "timeout")
     print(f"\n{outcome} in {res.travel_time_s:.1f} s ({res.route_completion * 100:.0f} % of "
           f"{res.route_length_m:.0f} m), {res.forward_switches} forward / "

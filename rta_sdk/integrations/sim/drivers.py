@@ -41,6 +41,40 @@ class Command:
 
     accel_mps2: float
     lane_change: int = 0  # -1 left, 0 keep, +1 right (highway-env's lane index order)
+    # give up the lane change in progress (the target lane got taken): the vehicle goes
+    # back to its own lane before it applies the rest
+    abort_lane_change: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Sensing:
+    """What the safety controller perceives, computed where the sensors are (the vehicle):
+    radar-like kinematics of the road users and the map, reduced to the quantities its
+    control law reads. :meth:`RuleDriver.act` turns one into a :class:`Command`; over the
+    wire (``rta sim serve``) it travels from the vehicle to the controller process."""
+
+    t_s: float
+    speed_mps: float
+    desired_speed_mps: float  # the lane's limit x the speed factor, capped by the curves
+    follow_accel_mps2: float  # IDM car following on the own lane (and the target lane)
+    stop_m: float  # distance to the stop before a junction conflict (inf: none)
+    lanes_ok: bool  # lane changes allowed here (not in a ring or a junction box)
+    changing: bool  # a lane change is in progress
+    target_blocked: bool  # ... and its target lane is taken beside the ego
+    mobil: int  # MOBIL's lane change now (-1, 0, +1), before the decision timer
+
+    def to_dict(self) -> dict[str, float | int | bool]:
+        return {
+            "t_s": self.t_s,
+            "speed_mps": self.speed_mps,
+            "desired_speed_mps": self.desired_speed_mps,
+            "follow_accel_mps2": self.follow_accel_mps2,
+            "stop_m": self.stop_m,
+            "lanes_ok": self.lanes_ok,
+            "changing": self.changing,
+            "target_blocked": self.target_blocked,
+            "mobil": self.mobil,
+        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +172,18 @@ class RuleDriver:
         ego.target_speed = v0
 
     def command(self, world: SegmentWorld) -> Command:
+        """Sense, then act: the same two halves that run in two processes over the wire."""
+        s = self.sense(world)
+        self.last_stop_m = s.stop_m
+        cmd = self.act(s)
+        if cmd.abort_lane_change:
+            world.ego.target_lane_index = world.ego.lane_index
+        return cmd
+
+    def sense(self, world: SegmentWorld) -> Sensing:
+        """The vehicle's half: the world queries (highway-env's IDM car following and MOBIL
+        on the ego, the junction conflict search). Sets the IDM parameters on the ego, which
+        highway-env's models read from the vehicle they act for; changes nothing else."""
         m = he()
         ego, road, p = world.ego, world.road, self.params
         v0 = self.desired_speed(world)
@@ -153,39 +199,51 @@ class RuleDriver:
             a = min(a, float(m.IDMVehicle.acceleration(ego, ego_vehicle=ego, front_vehicle=f2,
                                                        rear_vehicle=r2)))
         stop = self.junction_stop_m(world)
-        self.last_stop_m = stop
-        if math.isfinite(stop):
-            a = min(a, self._idm_to_stop(ego.speed, v0, stop))
         # lane changes on highways and merges only: in a ring or a junction box a change of
         # lane puts the ego across the path of the cars that keep their lane
         lanes_ok = p.lane_changes and int(world.labels["road_type"]) not in (
             ROAD_ROUNDABOUT, ROAD_INTERSECTION)
-        lc = self._lane_change(world) if lanes_ok else 0
+        changing = ego.lane_index != ego.target_lane_index
+        blocked = lanes_ok and changing and self._target_blocked(world)
+        mobil = self._mobil(world) if lanes_ok and not changing and abs(ego.speed) >= 1.0 else 0
+        return Sensing(float(world.time_s), float(ego.speed), float(v0), a, float(stop),
+                       bool(lanes_ok), bool(changing), bool(blocked), int(mobil))
+
+    def act(self, s: Sensing) -> Command:
+        """The controller's half: the stop law, the lane-change timing, the limits."""
+        p = self.params
+        a = s.follow_accel_mps2
+        if math.isfinite(s.stop_m):
+            a = min(a, self._idm_to_stop(s.speed_mps, s.desired_speed_mps, s.stop_m))
+        lc, abort = self._lane_change(s) if s.lanes_ok else (0, False)
         a = float(np.clip(a, -p.max_brake_mps2, p.accel_mps2 * 1.5))
         # brake to a standstill, never into reverse (highway-env integrates negative speeds)
-        return Command(max(a, -max(float(ego.speed), 0.0) / self.dt_s), lc)
+        return Command(max(a, -max(s.speed_mps, 0.0) / self.dt_s), lc, abort)
 
     def _idm_to_stop(self, v: float, v0: float, gap_m: float) -> float:
         p = self.params
         return idm_stop_accel(v, v0, gap_m, p.accel_mps2, p.decel_mps2, p.time_gap_s,
                               p.max_brake_mps2)
 
-    def _lane_change(self, world: SegmentWorld) -> int:
-        ego, road, p = world.ego, world.road, self.params
+    def _lane_change(self, s: Sensing) -> tuple[int, bool]:
         self._since_lc_s += self.dt_s
-        if ego.lane_index != ego.target_lane_index:
-            self._abort_if_blocked(world)
-            return 0
-        if self._since_lc_s < p.lane_change_delay_s:
-            return 0
-        if abs(ego.speed) < 1.0:
-            return 0
+        if s.changing:
+            return 0, s.target_blocked
+        if self._since_lc_s < self.params.lane_change_delay_s:
+            return 0, False
+        if abs(s.speed_mps) < 1.0:
+            return 0, False
+        if s.mobil:
+            self._since_lc_s = 0.0
+        return s.mobil, False
+
+    def _mobil(self, world: SegmentWorld) -> int:
+        ego, road = world.ego, world.road
         m = he()
         for idx in road.network.side_lanes(ego.lane_index):
             if not road.network.get_lane(idx).is_reachable_from(ego.position):
                 continue
             if m.IDMVehicle.mobil(ego, idx):
-                self._since_lc_s = 0.0
                 return 1 if idx[2] > ego.lane_index[2] else -1
         return 0
 
@@ -205,13 +263,13 @@ class RuleDriver:
                 return 1 if idx[2] > ego.lane_index[2] else -1
         return 0
 
-    def _abort_if_blocked(self, world: SegmentWorld) -> None:
-        """Go back to the own lane if the target lane is taken beside the ego (someone
-        else moved into it: two cars changing into one gap is how lane changes crash)."""
+    def _target_blocked(self, world: SegmentWorld) -> bool:
+        """Is the target lane taken beside the ego (someone else moved into it: two cars
+        changing into one gap is how lane changes crash)? Then the lane change is given up."""
         ego, road = world.ego, world.road
         tgt = ego.target_lane_index
         if tgt[:2] != ego.lane_index[:2]:
-            return
+            return False
         front, rear = road.neighbour_vehicles(ego, tgt)
         lane = road.network.get_lane(tgt)
         s = lane.local_coordinates(ego.position)[0]
@@ -222,8 +280,8 @@ class RuleDriver:
             closing = (v is rear and v.speed > ego.speed) or (v is front and v.speed < ego.speed)
             if gap < ego.LENGTH + 3.0 or (closing and gap < ego.LENGTH + 3.0 + 1.5 * abs(
                     v.speed - ego.speed)):
-                ego.target_lane_index = ego.lane_index
-                return
+                return True
+        return False
 
     def junction_stop_m(self, world: SegmentWorld) -> float:
         """Distance [m] to the point where the ego must stop to let a conflicting vehicle

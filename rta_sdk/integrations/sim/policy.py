@@ -159,7 +159,12 @@ class LearnedPolicy:
 
     def command(self, world: SegmentWorld, t_s: float) -> Command:
         """The command for the current history (call ``history.push`` first)."""
-        sc = policy_scalars(world)
+        return self.command_from(policy_scalars(world), float(world.ego.speed), t_s)
+
+    def command_from(self, scalars: np.ndarray, speed_mps: float, t_s: float) -> Command:
+        """The same from what the vehicle sends a controller process: the policy's scalar
+        inputs (:func:`policy_scalars`) and the ego's speed [m/s]."""
+        sc = scalars
         acc, logits = self.infer(self.history.stack(), sc[None])
         lc = int(np.argmax(logits[0] - self._log_w)) - 1
         allowed = sc[6 if lc < 0 else 7] > 0
@@ -169,7 +174,7 @@ class LearnedPolicy:
             self._last_lc_s = t_s
         a = float(acc[0])
         # highway-env integrates negative speeds: stop at standstill
-        a = max(a, -max(float(world.ego.speed), 0.0) / 0.1)
+        a = max(a, -max(speed_mps, 0.0) / 0.1)
         return Command(a, lc)
 
     @staticmethod

@@ -255,16 +255,7 @@ class Episode:
 
         self.config: RtaConfig = dataclasses.replace(cfg, route=segs)
         self.clock = ManualClock()
-        fixed = self.config.strategy in ("performant-only", "safety-only")
-        surrogate = None if fixed else self.models.surrogate
-        planner = None
-        if self.config.strategy in ("dynamic-simplex", "d-nonmyopic", "nd-nonmyopic"):
-            from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
-
-            planner = DynamicSimplexPlanner(self.config, self.schema, self.models.surrogate,
-                                            generative=self.models.generative, clock=self.clock)
-        self.arbiter = Arbiter(self.config, schema=self.schema, surrogate=surrogate,
-                               planner=planner, clock=self.clock)
+        self.arbiter = self._make_arbiter()
         mons: dict[str, Any] = {}
         if "occlusion" in spec.monitors:
             mons["occlusion"] = OcclusionMonitor(component=CAMERA_FAILED)
@@ -290,6 +281,22 @@ class Episode:
         self.alarms: list[tuple[float, float, int, tuple[float, float, float]]] = []
         self.quiet_s: dict[tuple[int, float, float, float], float] = {}
         self._alarm_on: tuple[float, int, Weather] | None = None
+        self._planner_ms: list[float] = []
+        self._planner_iters: list[int] = []
+        self._last_advice: Any = None
+
+    def _make_arbiter(self) -> Arbiter | None:
+        """The in-process arbiter (None where the decisions come from elsewhere)."""
+        fixed = self.config.strategy in ("performant-only", "safety-only")
+        surrogate = None if fixed else self.models.surrogate
+        planner = None
+        if self.config.strategy in ("dynamic-simplex", "d-nonmyopic", "nd-nonmyopic"):
+            from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
+
+            planner = DynamicSimplexPlanner(self.config, self.schema, self.models.surrogate,
+                                            generative=self.models.generative, clock=self.clock)
+        return Arbiter(self.config, schema=self.schema, surrogate=surrogate,
+                       planner=planner, clock=self.clock)
 
     # -- the loop ---------------------------------------------------------------------
     def run(self, on_step: Callable[[Frame], None] | None = None) -> EpisodeResult:
@@ -309,9 +316,8 @@ class Episode:
         onsets: dict[int, float] = {}  # id(fault) -> onset time, until detected
         detected: set[int] = set()
         seen_faults: set[int] = set()
-        planner_ms: list[float] = []
-        planner_iters: list[int] = []
-        last_advice = None
+        self._planner_ms, self._planner_iters, self._last_advice = [], [], None
+        planner_ms, planner_iters = self._planner_ms, self._planner_iters
         for k, seg in enumerate(self.route.segments):
             world = family(seg.family).build(
                 seg, np.random.default_rng([spec.seed, k, 1]), speed
@@ -370,12 +376,7 @@ class Episode:
                     segment=k,
                     segment_remaining_m=world.remaining_m,
                 )
-                d = self.arbiter.step(obs)
-                if d.planner is not None and d.planner.done and d.planner is not last_advice:
-                    last_advice = d.planner
-                    planner_ms.append(d.planner.elapsed_ms)
-                    planner_iters.append(d.planner.iterations)
-                cmd = self._drive(world, d, image, t, res)
+                d, cmd = self._control(obs, world, image, t, res)
                 if d.controller == PERFORMANT:
                     learned_steps += 1
                 world.ego.apply(cmd.accel_mps2, cmd.lane_change)
@@ -411,8 +412,7 @@ class Episode:
         col_v = 0.0 if res.collision and res.collided_with == "vehicle" else 1.0
         col_o = 0.0 if res.collision and res.collided_with == "object" else 1.0
         res.infraction_score = 0.5 * res.route_completion + 0.25 * col_v + 0.25 * col_o
-        res.forward_switches = self.arbiter.forward_switches
-        res.reverse_switches = self.arbiter.reverse_switches
+        res.forward_switches, res.reverse_switches = self._switches()
         res.performant_share = learned_steps / max(res.steps, 1)
         res.time_learned_s = round(learned_steps * DT_S, 2)
         res.time_idm_s = round((res.steps - learned_steps) * DT_S, 2)
@@ -438,6 +438,31 @@ class Episode:
             key = (rt, *w.values())
             self.quiet_s[key] = self.quiet_s.get(key, 0.0) + DT_S
 
+    # -- the parts a deployment over the wire replaces (serve.WireEpisode) ----------------
+    def _control(self, obs: Observation, world: SegmentWorld, image: np.ndarray | None,
+                 t: float, res: EpisodeResult) -> tuple[Decision, Command]:
+        """One decision and the command of the controller in charge."""
+        d = self._arbiter().step(obs)
+        if d.planner is not None and d.planner.done and d.planner is not self._last_advice:
+            self._last_advice = d.planner
+            self._planner_ms.append(d.planner.elapsed_ms)
+            self._planner_iters.append(d.planner.iterations)
+        return d, self._drive(world, d, image, t, res)
+
+    def _prime_command(self, world: SegmentWorld, image: np.ndarray) -> Command:
+        """A step before t = 0: the policy sees the frame, the safety controller drives."""
+        self.policy.history.push(image)
+        return self.safety.command(world)
+
+    def _switches(self) -> tuple[int, int]:
+        a = self._arbiter()
+        return a.forward_switches, a.reverse_switches
+
+    def _arbiter(self) -> Arbiter:
+        if self.arbiter is None:
+            raise RuntimeError("this episode has no in-process arbiter")
+        return self.arbiter
+
     def _prime(self, world: SegmentWorld) -> None:
         """The car was already driving: four frames (0.4 s) on the safety controller before
         t = 0, so that the policy starts with its history full, as at any other moment."""
@@ -445,8 +470,9 @@ class Episode:
         for _ in range(4):
             img = self.camera.frame(world.road, world.ego, w,
                                     self.weather.sun_ahead(world.ego.heading), self.cam_rng)
-            self.policy.history.push(img)
-            c = self.safety.command(world)
+            c = self._prime_command(world, img)
+            if c.abort_lane_change:
+                world.ego.target_lane_index = world.ego.lane_index
             world.ego.apply(c.accel_mps2, c.lane_change)
             world.step(DT_S)
         world.time_s = 0.0

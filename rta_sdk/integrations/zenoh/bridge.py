@@ -26,7 +26,16 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Protocol
 
-from rta_sdk import MissingExtraError, RtaConfig, RtaError, load_config
+from rta_sdk import (
+    Feature,
+    FeatureKind,
+    FeatureSchema,
+    MissingExtraError,
+    RtaConfig,
+    RtaError,
+    load_config,
+)
+from rta_sdk.artifacts import ModelSet
 from rta_sdk.records import RecordWriter
 
 from .codec import JsonWire, WireFormat
@@ -234,6 +243,33 @@ def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
     return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
 
 
+def load_schema(cfg: BridgeConfig, arbiter_cfg: RtaConfig) -> FeatureSchema | None:
+    """The arbiter's feature schema: None (the default) or, with ``[arbiter] schema =
+    "model-set"``, the one in the manifest of the arbiter config's ``surrogate.model_set``."""
+    if cfg.arbiter.schema != "model-set":
+        return None
+    s = arbiter_cfg.surrogate
+    try:
+        ms = ModelSet.locate(s.models_dir or None, s.model_set)
+        rows = ms.entry("surrogate")["schema"]
+        return FeatureSchema(
+            Feature(
+                str(r["name"]),
+                FeatureKind(r["kind"]),
+                float(r["low"]),
+                float(r["high"]),
+                str(r.get("unit", "")),
+                bool(r.get("integer", False)),
+            )
+            for r in rows
+        )
+    except (RtaError, KeyError, TypeError, ValueError) as exc:
+        raise BridgeError(
+            f"[arbiter] schema = 'model-set': no feature schema in the surrogate entry of "
+            f"model set {s.model_set!r} ({exc})"
+        ) from exc
+
+
 class Bridge:
     """The daemon: ``open()``, ``run()`` until ``stop`` is set, ``close()``; or a context
     manager around ``open``/``close`` with ``start()`` running the worker in a thread."""
@@ -247,6 +283,7 @@ class Bridge:
                 f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
             )
         self.controllers = [c.id for c in self._base_cfg.controllers]
+        self.schema = load_schema(cfg, self._base_cfg)
         self.transport = make_transport(cfg, self.controllers)
         self.stop = threading.Event()
         self._wake = threading.Event()
@@ -288,8 +325,25 @@ class Bridge:
                 raise BridgeError(f"{p}: cannot open the records file ({exc})") from exc
         self._sink = _Publish(rec_pub, self._file)
         self._records = RecordWriter(self._sink)  # type: ignore[arg-type]
+        decisions = None
+        if k.decisions:
+            dec_pub = s.declare_publisher(
+                k.decisions,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+            self._entities.append(dec_pub)
+            decisions = dec_pub.put
         core = BridgeCore(
-            self.cfg, self._base_cfg, output, records=self._records, wire=self.transport.wire
+            self.cfg,
+            self._base_cfg,
+            output,
+            records=self._records,
+            wire=self.transport.wire,
+            schema=self.schema,
+            decisions=decisions,
         )
         core.wake = self._wake.set
         self.core = core

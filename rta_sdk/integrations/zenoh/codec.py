@@ -126,7 +126,15 @@ class JsonWire:
 
 
 class JsonCodec:
-    __slots__ = ("_ctl_json", "_decoder", "_fallback", "_max_bytes", "_max_depth")
+    __slots__ = (
+        "_cfg_monitors",
+        "_ctl_json",
+        "_decoder",
+        "_fallback",
+        "_max_bytes",
+        "_max_depth",
+        "_schema",
+    )
 
     def __init__(
         self, cfg: BridgeConfig, schema: FeatureSchema, controllers: Sequence[str]
@@ -138,11 +146,19 @@ class JsonCodec:
             schema, frozenset(cfg.observation.monitors), lim.max_payload_bytes
         )
         self._fallback = json.dumps(json.loads(cfg.fallback.payload), separators=(",", ":"))
+        self._cfg_monitors = frozenset(cfg.observation.monitors)
+        self._schema = schema
         self._ctl_json = {c: json.dumps(c) for c in controllers}
 
     @property
     def fallback(self) -> str:
         return self._fallback
+
+    def allow_inputs(self, names: frozenset[str]) -> None:
+        """The arbiter config's input names an observation may report ages of."""
+        self._decoder = ObservationDecoder(
+            self._schema, self._cfg_monitors, self._max_bytes, names
+        )
 
     def observation(self, data: bytes) -> ObservationMsg:
         return self._decoder.decode(data)

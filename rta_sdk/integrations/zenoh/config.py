@@ -32,6 +32,9 @@ output = "rta/actuator/command"               # the forwarded command, schema rt
 records = "rta/bridge/records"                # decision records (JSON)
 status = "rta/bridge/status"                  # published at status_hz, and a queryable
 liveliness = "rta/bridge/alive"
+decisions = ""                   # when set: every step's decision (controller, shadow,
+                                 # control action) as JSON, for controllers that warm up
+                                 # in shadow mode and actuators that apply the speed cap
 
 [limits]
 rate_hz = 50.0                   # with no observation for 1/rate_hz, the arbiter steps anyway
@@ -42,6 +45,13 @@ max_depth = 16                   # deepest nesting of a command object
 ring_size = 64                   # bounded buffer per input key (oldest dropped, counted):
                                  # 64 ms of stall at 1 kHz
 status_hz = 5.0
+
+[clock]
+# bridge: the bridge's own monotonic clock (deployments). observation: simulation time, the
+# observations' t_s (required then) through a manual clock: receive times, input ages, the
+# arbiter's time and the records all read the latest observation's t_s, and no tick steps
+# the arbiter between observations (a simulator in lock-step, docs/sim-wire.md)
+source = "bridge"
 
 [observation]
 # the verdict names the vehicle may report in "monitors"; any other name is rejected
@@ -58,6 +68,9 @@ config = ""                      # arbiter TOML (empty: the defaults); an empty
                                  # switching.initial_controller means the safety controller
 records_path = ""                # also append decision records to this file (relative
                                  # paths: to this file's folder)
+schema = ""                      # the feature schema: "" the default (AV) schema;
+                                 # "model-set" the schema in the manifest of the arbiter
+                                 # config's surrogate.model_set (e.g. the highway testbed's)
 
 [ros2]
 # ROS 2 messages over rmw_zenoh instead of the JSON keys (extra ros2, docs/ros2.md):
@@ -84,6 +97,7 @@ class KeysConfig:
     records: str = "rta/bridge/records"
     status: str = "rta/bridge/status"
     liveliness: str = "rta/bridge/alive"
+    decisions: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +109,11 @@ class LimitsConfig:
     max_depth: int = 16
     ring_size: int = 64
     status_hz: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class ClockConfig:
+    source: Literal["bridge", "observation"] = "bridge"
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +130,7 @@ class FallbackConfig:
 class ArbiterSection:
     config: str = ""
     records_path: str = ""
+    schema: Literal["", "model-set"] = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +138,7 @@ class BridgeConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     keys: KeysConfig = field(default_factory=KeysConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    clock: ClockConfig = field(default_factory=ClockConfig)
     observation: ObservationSection = field(default_factory=ObservationSection)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     arbiter: ArbiterSection = field(default_factory=ArbiterSection)

@@ -19,6 +19,7 @@ over, fail a safety check, which forces the forward switch without touching that
 from __future__ import annotations
 
 import dataclasses
+import json
 import threading
 import time
 from collections import Counter, deque
@@ -28,14 +29,16 @@ from typing import Any
 from rta_sdk import (
     Arbiter,
     Assessment,
+    ConfigError,
     Decision,
+    FeatureSchema,
     Observation,
     Reason,
     RtaConfig,
     State,
     Verdict,
 )
-from rta_sdk.clock import SYSTEM_CLOCK, Clock
+from rta_sdk.clock import SYSTEM_CLOCK, Clock, ManualClock
 from rta_sdk.config import InputConfig
 from rta_sdk.records import RecordWriter
 
@@ -60,6 +63,12 @@ def arbiter_config(cfg: BridgeConfig, base: RtaConfig, wire: WireFormat | None =
     lim = cfg.limits
     wire = wire if wire is not None else JsonWire(cfg)
     ids = [c.id for c in base.controllers]
+    own = {OBSERVATION, *wire.parts, *(command_input(c) for c in ids)}
+    clash = [i.name for i in base.monitors.inputs if i.name in own]
+    if clash:
+        raise ConfigError(
+            [f"monitors.inputs: {clash} are the bridge's own input names ({sorted(own)})"]
+        )
     inputs = (
         [InputConfig(OBSERVATION, lim.observation_max_age_ms, True)]
         # the parts are as safety-relevant as the observation: the scene features and
@@ -72,6 +81,9 @@ def arbiter_config(cfg: BridgeConfig, base: RtaConfig, wire: WireFormat | None =
             InputConfig(command_input(c), wire.command_max_age_ms(c), False)
             for c in ids
         ]
+        # the arbiter config's own inputs (a camera's frames): their ages come with the
+        # observation (input_ages_ms), measured where the input is
+        + list(base.monitors.inputs)
     )
     switching = base.switching
     if not switching.initial_controller:
@@ -128,8 +140,10 @@ class CommandsCheck:
 
 class BridgeCore:
     """Inputs, arbiter, outputs. ``output`` publishes one output message (bytes);
-    ``records`` receives the arbiter's decision records; ``clock`` is the base clock;
-    ``wire`` the wire format (default: JSON v1)."""
+    ``records`` receives the arbiter's decision records; ``clock`` is the base clock (with
+    ``[clock] source = "observation"``: a manual clock the observations' ``t_s`` move);
+    ``wire`` the wire format (default: JSON v1); ``schema`` the arbiter's feature schema;
+    ``decisions`` publishes each step's decision (``[keys] decisions``)."""
 
     def __init__(
         self,
@@ -139,9 +153,16 @@ class BridgeCore:
         records: RecordWriter | None = None,
         clock: Clock = SYSTEM_CLOCK,
         wire: WireFormat | None = None,
+        schema: FeatureSchema | None = None,
+        decisions: Callable[[bytes], None] | None = None,
     ) -> None:
         self.cfg = cfg
-        self.clock = SinceStart(clock)
+        # simulation time: the observations' t_s set this clock (never backwards)
+        self._sim: ManualClock | None = (
+            ManualClock() if cfg.clock.source == "observation" else None
+        )
+        self.clock = SinceStart(self._sim if self._sim is not None else clock)
+        self._decisions = decisions
         self.wire: WireFormat = wire if wire is not None else JsonWire(cfg)
         self.arbiter_cfg = arbiter_config(cfg, arbiter_cfg, self.wire)
         self.controllers = tuple(c.id for c in self.arbiter_cfg.controllers)
@@ -154,7 +175,11 @@ class BridgeCore:
         self._obs_max_ns = int(lim.observation_max_age_ms * 1e6)
         self._period_ns = int(1e9 / lim.rate_hz)
         self.arbiter = Arbiter(
-            self.arbiter_cfg, checks=[CommandsCheck(self)], clock=self.clock, records=records
+            self.arbiter_cfg,
+            schema=schema,
+            checks=[CommandsCheck(self)],
+            clock=self.clock,
+            records=records,
         )
         self.schema = self.arbiter.schema
         self._slice_ms = self.arbiter_cfg.planning.slice_ms
@@ -162,6 +187,9 @@ class BridgeCore:
         # target only from the next step's decision on, which a warm-up always waits for
         self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
         self.codec: Codec = self.wire.codec(self.schema, self.controllers)
+        allow_inputs = getattr(self.codec, "allow_inputs", None)
+        if callable(allow_inputs):
+            allow_inputs(frozenset(i.name for i in arbiter_cfg.monitors.inputs))
         # -- buffers (guarded by _buf_lock), filled by any thread --------------------------
         self._buf_lock = threading.Lock()
         self._obs_buf: deque[tuple[int, Any]] = deque(maxlen=lim.ring_size)
@@ -282,7 +310,9 @@ class BridgeCore:
             if now - last >= self._period_ns:
                 self._last_tick = now
                 self.counts["ticks"] += 1
-                self._publish(self._step(now), now, "tick")
+                d = self._step(now)
+                self._publish_decision(d, "tick")
+                self._publish(d, now, "tick")
                 last = now
             if self._think_idle and self.arbiter.planning and not self._dirty:
                 # planning goes on between steps (the reverse decision comes sooner at low
@@ -334,7 +364,9 @@ class BridgeCore:
                 if self._guard(self._accept_observation, OBSERVATION, rx, data):
                     now = self.clock.now_ns()
                     self._last_obs_step = now
-                    self._publish(self._step(now), now, "observation")
+                    d = self._step(now)
+                    self._publish_decision(d, "observation")
+                    self._publish(d, now, "observation")
                     self._took[OBSERVATION].append(self.clock.now_ns() - rx)
 
     def _guard(self, fn: Callable[[str, int, Any], bool], name: str, rx: int, data: Any) -> bool:
@@ -379,6 +411,8 @@ class BridgeCore:
 
     def _accept_observation(self, name: str, rx: int, data: Any) -> bool:
         msg = self.codec.observation(data)
+        if self._sim is not None:
+            rx = self._sim_time(msg)
         tracker = self._seq[OBSERVATION]
         if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
             raise WireError(
@@ -387,6 +421,22 @@ class BridgeCore:
         tracker.commit(msg.session, msg.seq, rx)
         self._obs, self._obs_rx = msg, rx
         return True
+
+    def _sim_time(self, msg: ObservationLike) -> int:
+        """Simulation time: the observation's t_s moves the clock (never backwards) and is
+        the observation's receive time."""
+        t_s = getattr(msg, "t_s", None)
+        if t_s is None:
+            raise WireError("missing-field", 't_s is required with [clock] source = "observation"')
+        if not -9.2e9 < t_s < 9.2e9:  # the clock's signed 64-bit nanoseconds
+            raise WireError("out-of-range", f"t_s {t_s!r} is outside the clock's range")
+        sim = self._sim
+        if sim is None:  # pragma: no cover - only called in simulation time
+            raise WireError("internal-error", "not in simulation time")
+        ns = round(t_s * 1e9)
+        if ns > sim.now_ns():
+            sim.set_ns(ns)
+        return self.clock.now_ns()
 
     def command_age_ms(self, c: str, now: int | None = None) -> float | None:
         """Age of controller ``c``'s latest command [ms], None when stale or never received."""
@@ -427,7 +477,12 @@ class BridgeCore:
                 self.decision = d
                 return d
             o = composed
-        ages = {OBSERVATION: (now - self._obs_rx) / 1e6}
+        obs_age = (now - self._obs_rx) / 1e6
+        ages = {OBSERVATION: obs_age}
+        reported = getattr(o, "input_ages_ms", None)
+        if reported:
+            for name, age in reported.items():
+                ages[name] = age + obs_age  # as old at the vehicle, plus the observation's age
         for p, (rx, _) in self._part.items():
             ages[p] = (now - rx) / 1e6
         for c, (rx, _) in self._cmd.items():
@@ -445,6 +500,35 @@ class BridgeCore:
             )
         self.decision = d
         return d
+
+    def _publish_decision(self, d: Decision, trigger: str) -> None:
+        """The step's decision on ``[keys] decisions`` (when set): who drives, who warms up
+        in shadow mode, the control action the actuator applies with the command."""
+        if self._decisions is None:
+            return
+        try:
+            act = d.control_action
+            o = self._obs
+            msg = {
+                "v": 1,
+                "obs_seq": None if o is None else o.seq,
+                "t_s": d.t_s,
+                "trigger": trigger,
+                "controller": d.controller,
+                "shadow": d.shadow,
+                "switched": d.switched,
+                "reason": d.reason.value,
+                "control_action": None
+                if act is None
+                else {
+                    "speed_cap_mps": act.speed_cap_mps,
+                    "decel_request_mps2": act.decel_request_mps2,
+                },
+            }
+            self._decisions(json.dumps(msg, separators=(",", ":")).encode())
+        except Exception as exc:  # a closed session at shutdown; counted, never raised
+            self.counts["publish-failed"] += 1
+            self.errors.append(f"decisions: {type(exc).__name__}: {str(exc)[:200]}")
 
     def _publish(self, d: Decision, now: int, trigger: str) -> None:
         try:

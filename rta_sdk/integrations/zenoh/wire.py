@@ -44,6 +44,7 @@ OBSERVATION_FIELDS = frozenset(
         "monitors",
         "segment",
         "segment_remaining_m",
+        "input_ages_ms",
     }
 )
 COMMAND_FIELDS = frozenset({"v", "controller", "seq", "stamp_ns", "session", "command"})
@@ -75,6 +76,9 @@ class ObservationMsg(NamedTuple):
     t_s: float | None = None
     segment: int | None = None
     segment_remaining_m: float | None = None
+    # the sender's own input ages [ms] (a camera's frame age), for the arbiter's declared
+    # inputs; the bridge adds the observation's age to each
+    input_ages_ms: dict[str, float] | None = None
 
 
 class CommandMsg(NamedTuple):
@@ -171,14 +175,21 @@ class ObservationDecoder:
     """Decodes and fully checks observations: everything the arbiter would reject is
     rejected here, so a message is either accepted in full or not at all.
 
-    ``monitors``: the verdict names the vehicle may report (None: any name).
+    ``monitors``: the verdict names the vehicle may report (None: any name); ``inputs``:
+    the input names whose ages it may report in ``input_ages_ms`` (the arbiter config's
+    ``[[monitors.inputs]]``).
     """
 
-    __slots__ = ("_monitors", "_names", "_schema", "_spec", "max_bytes")
+    __slots__ = ("_inputs", "_monitors", "_names", "_schema", "_spec", "max_bytes")
 
     def __init__(
-        self, schema: FeatureSchema, monitors: frozenset[str] | None, max_bytes: int
+        self,
+        schema: FeatureSchema,
+        monitors: frozenset[str] | None,
+        max_bytes: int,
+        inputs: frozenset[str] = frozenset(),
     ) -> None:
+        self._inputs = inputs
         self._schema = schema
         # (name, low, high, integer, a bool is allowed): schema.Feature.problem, precompiled
         self._spec = tuple(
@@ -222,7 +233,10 @@ class ObservationDecoder:
             rem = _number(rem, "segment_remaining_m")
             if rem < 0:
                 raise WireError("out-of-range", f"segment_remaining_m must be >= 0, got {rem:g}")
-        return ObservationMsg(seq, stamp, session, speed, features, mons, t_s, seg, rem)
+        ages = obj.get("input_ages_ms")
+        if ages is not None:
+            ages = _ages(ages, self._inputs)
+        return ObservationMsg(seq, stamp, session, speed, features, mons, t_s, seg, rem, ages)
 
     def _features(self, raw: Any) -> dict[str, float]:
         if type(raw) is not dict:
@@ -310,6 +324,30 @@ def _monitors(raw: Any, allowed: frozenset[str] | None) -> dict[str, Verdict]:
                 f"monitors.{_short(name)} must be one of {list(_VERDICTS)}, got {_short(value)}",
             )
         out[name] = verdict
+    return out
+
+
+def _ages(raw: Any, allowed: frozenset[str]) -> dict[str, float]:
+    if not isinstance(raw, dict):
+        raise WireError("wrong-type", f"input_ages_ms must be an object, got a JSON {_kind(raw)}")
+    out: dict[str, float] = {}
+    for name, value in raw.items():
+        if name not in allowed:
+            raise WireError(
+                "unknown-input",
+                f"input_ages_ms.{_short(name)}; the arbiter's inputs are {sorted(allowed)}",
+            )
+        if type(value) is bool or not isinstance(value, (int, float)):
+            raise WireError(
+                "wrong-type", f"input_ages_ms.{_short(name)} must be a number, got {_short(value)}"
+            )
+        age = float(value) if -_FMAX <= value <= _FMAX else math.inf
+        if not 0.0 <= age <= _FMAX:
+            raise WireError(
+                "out-of-range",
+                f"input_ages_ms.{_short(name)} must be a finite number >= 0, got {_short(value)}",
+            )
+        out[name] = age
     return out
 
 
