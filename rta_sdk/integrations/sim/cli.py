@@ -16,6 +16,8 @@ from typing import Any
 from rta_sdk.executor import add_executor_arguments, executor_from_args
 from rta_sdk.strategies import PAPER_CONFIGURATIONS
 
+from . import wire_cli
+
 CONFIG_NAMES = ("learned", "idm", *PAPER_CONFIGURATIONS)
 FAULTS = ("none", "permanent", "intermittent", "blur", "dropout")
 
@@ -85,6 +87,7 @@ def add_parser(sub: Any) -> None:
 
     t = s.add_parser("routes", help="list the built-in tracks")
     t.set_defaults(func=_routes)
+    wire_cli.add_parser(s)  # serve, controller, launch: the testbed over the wire
 
 
 def _bar(total: int, desc: str) -> Any:

@@ -27,6 +27,7 @@ from types import TracebackType
 from typing import IO, Any, Protocol
 
 from rta_sdk import (
+    ConfigError,
     Feature,
     FeatureKind,
     FeatureSchema,
@@ -36,6 +37,7 @@ from rta_sdk import (
     load_config,
 )
 from rta_sdk.artifacts import ModelSet
+from rta_sdk.config import config_from_mapping, read_toml
 from rta_sdk.records import RecordWriter
 
 from .codec import JsonWire, WireFormat
@@ -237,20 +239,32 @@ def _plugin(name: str) -> Callable[..., Any]:
 
 
 def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
+    """The arbiter config of ``[arbiter] config``, validated against the bridge's schema."""
     if not cfg.arbiter.config:
-        return load_config()
+        return load_config(None, load_schema(cfg, ""))
     p = Path(cfg.arbiter.config)
-    return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
+    p = p if p.is_absolute() else Path(cfg.base_dir) / p
+    if cfg.arbiter.schema != "model-set":
+        return load_config(p)
+    data = read_toml(p)
+    sur = data.get("surrogate", {})
+    sur = sur if isinstance(sur, dict) else {}
+    model_set = sur.get("model_set", "")
+    models_dir = sur.get("models_dir", "")
+    if not isinstance(model_set, str) or not isinstance(models_dir, str):
+        raise ConfigError([f"{p}: surrogate.model_set and surrogate.models_dir: strings"])
+    return config_from_mapping(data, load_schema(cfg, model_set, models_dir))
 
 
-def load_schema(cfg: BridgeConfig, arbiter_cfg: RtaConfig) -> FeatureSchema | None:
+def load_schema(
+    cfg: BridgeConfig, model_set: str, models_dir: str = ""
+) -> FeatureSchema | None:
     """The arbiter's feature schema: None (the default) or, with ``[arbiter] schema =
     "model-set"``, the one in the manifest of the arbiter config's ``surrogate.model_set``."""
     if cfg.arbiter.schema != "model-set":
         return None
-    s = arbiter_cfg.surrogate
     try:
-        ms = ModelSet.locate(s.models_dir or None, s.model_set)
+        ms = ModelSet.locate(models_dir or None, model_set)
         rows = ms.entry("surrogate")["schema"]
         return FeatureSchema(
             Feature(
@@ -266,7 +280,7 @@ def load_schema(cfg: BridgeConfig, arbiter_cfg: RtaConfig) -> FeatureSchema | No
     except (RtaError, KeyError, TypeError, ValueError) as exc:
         raise BridgeError(
             f"[arbiter] schema = 'model-set': no feature schema in the surrogate entry of "
-            f"model set {s.model_set!r} ({exc})"
+            f"model set {model_set!r} ({exc})"
         ) from exc
 
 
@@ -283,7 +297,8 @@ class Bridge:
                 f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
             )
         self.controllers = [c.id for c in self._base_cfg.controllers]
-        self.schema = load_schema(cfg, self._base_cfg)
+        sur = self._base_cfg.surrogate
+        self.schema = load_schema(cfg, sur.model_set, sur.models_dir)
         self.transport = make_transport(cfg, self.controllers)
         self.stop = threading.Event()
         self._wake = threading.Event()

@@ -517,6 +517,7 @@ class BridgeCore:
                 "controller": d.controller,
                 "shadow": d.shadow,
                 "switched": d.switched,
+                "switch_kind": None if d.switch_kind is None else d.switch_kind.value,
                 "reason": d.reason.value,
                 "control_action": None
                 if act is None

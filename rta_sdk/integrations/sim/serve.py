@@ -1,0 +1,426 @@
+"""The vehicle over the wire (``rta sim serve``): the testbed's loop with the arbiter and the
+controllers in other processes.
+
+:class:`WireEpisode` is the in-process :class:`~.testbed.Episode` with its decision and its
+command taken from the wire: each step the vehicle renders the frame, runs the camera
+monitors (they run where the camera is), sends the learned policy its frame and the bridge
+the observation (the monitors' verdicts, the camera's age), and applies only what the
+bridge forwards on ``rta/actuator/command``.
+
+Two modes:
+
+- **lock-step** (``--mode lockstep``): the simulator waits, each step, for the bridge's
+  decision and for the command of the controller in charge that answers this step's
+  observation (up to ``step_timeout_s``; then the newest output counts, and the step is
+  counted as ``timeouts``). With the bridge on simulation time (``[clock] source =
+  "observation"``) the decisions and the outcome are those of :func:`~.testbed.run_episode`
+  for the same arguments (tested).
+- **free-running** (``--mode free``): the simulator steps at its real rate (``rate`` x 10
+  Hz) and applies, at the end of each step, the newest command forwarded; a step whose
+  newest command does not answer its observation is counted (``stale_steps``), one older
+  than ``max_stale_steps`` steps (or none) is replaced by the fallback (braking).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rta_sdk import ControlAction, Decision, Observation, Reason, SwitchKind
+
+from .drivers import Command
+from .policy import policy_scalars
+from .scenarios import SegmentWorld
+from .testbed import PERFORMANT, SAFE, Episode, EpisodeResult, EpisodeSpec, SimModels
+from .wire import (
+    DECISIONS,
+    OBSERVATION,
+    OUTPUT,
+    PRIME_IDM,
+    PRIME_SEQ_BASE,
+    SENSORS_IDM,
+    SENSORS_LEARNED,
+    STATUS,
+    DecisionMsg,
+    Forwarded,
+    FrameSensors,
+    WireMessageError,
+    decode_decision,
+    decode_output,
+    decode_prime,
+    encode_frame_sensors,
+    encode_sensing,
+    fast_publisher,
+    new_session,
+    open_session,
+    subscribe,
+)
+
+
+class LockStepError(RuntimeError):
+    """The wire did not answer (no bridge, no controller) within the start-up timeout."""
+
+
+@dataclass
+class WireStats:
+    steps: int = 0
+    timeouts: int = 0  # lock-step: steps whose command did not come in time
+    stale_steps: int = 0  # the newest command did not answer this step's observation
+    fallback_steps: int = 0  # the bridge's fallback, or no usable command: braking
+    bad_messages: int = 0
+    latency_ms: list[float] = field(default_factory=list)  # observation sent -> command in hand
+    controllers: list[str] = field(default_factory=list)  # per step: in charge ('' unknown)
+    reasons: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        lat = sorted(self.latency_ms)
+
+        def q(p: float) -> float | None:
+            return round(lat[min(len(lat) - 1, int(p * len(lat)))], 4) if lat else None
+
+        return {
+            "steps": self.steps,
+            "timeouts": self.timeouts,
+            "stale_steps": self.stale_steps,
+            "fallback_steps": self.fallback_steps,
+            "bad_messages": self.bad_messages,
+            "latency_ms_p50": q(0.5),
+            "latency_ms_p99": q(0.99),
+        }
+
+
+class VehicleLink:
+    """The vehicle's Zenoh session: publishers for its observation and sensors, the
+    bridge's outputs and decisions and the safety controller's priming commands in."""
+
+    def __init__(self, connect: str) -> None:
+        self.session = open_session(connect)
+        s = self.session
+        self.obs_pub = fast_publisher(s, OBSERVATION)
+        self.frames_pub = fast_publisher(s, SENSORS_LEARNED)
+        self.idm_pub = fast_publisher(s, SENSORS_IDM)
+        self._cv = threading.Condition()
+        self.outputs: deque[Forwarded] = deque(maxlen=512)
+        self.decisions: dict[int, DecisionMsg] = {}
+        self.primes: dict[int, Command] = {}
+        self.bad = 0
+        self.session_id = new_session()
+        self._subs = [
+            subscribe(s, OUTPUT, self._on_output),
+            subscribe(s, DECISIONS, self._on_decision),
+            subscribe(s, PRIME_IDM, self._on_prime),
+        ]
+
+    def _on_output(self, data: bytes) -> None:
+        try:
+            f = decode_output(data, time.perf_counter_ns())
+        except WireMessageError:
+            with self._cv:
+                self.bad += 1
+            return
+        with self._cv:
+            self.outputs.append(f)
+            self._cv.notify_all()
+
+    def _on_decision(self, data: bytes) -> None:
+        try:
+            d = decode_decision(data)
+        except WireMessageError:
+            with self._cv:
+                self.bad += 1
+            return
+        with self._cv:
+            if d.obs_seq is not None and d.trigger == "observation":
+                self.decisions[d.obs_seq] = d
+                for old in [k for k in self.decisions if k < d.obs_seq - 256]:
+                    del self.decisions[old]
+            self._cv.notify_all()
+
+    def _on_prime(self, data: bytes) -> None:
+        try:
+            seq, cmd = decode_prime(data)
+        except WireMessageError:
+            with self._cv:
+                self.bad += 1
+            return
+        with self._cv:
+            self.primes[seq] = cmd
+            self._cv.notify_all()
+
+    def wait(self, pred: Callable[[], Any], timeout_s: float) -> Any:
+        """The first truthy ``pred()`` (evaluated holding the lock), or None at the timeout."""
+        end = time.monotonic() + timeout_s
+        with self._cv:
+            while True:
+                v = pred()
+                if v:
+                    return v
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(left)
+
+    def bridge_status(self, timeout_s: float = 1.0) -> dict[str, Any] | None:
+        try:
+            for reply in self.session.get(STATUS, timeout=timeout_s):
+                ok = getattr(reply, "ok", None)
+                if ok is not None:
+                    st = json.loads(ok.payload.to_bytes())
+                    return st if isinstance(st, dict) else None
+        except Exception:  # no bridge yet
+            return None
+        return None
+
+    def wait_ready(self, controllers: tuple[str, ...], timeout_s: float) -> None:
+        """Until the bridge answers and has a command of every controller."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            st = self.bridge_status()
+            if st is not None and all(c in st.get("command_age_ms", {}) for c in controllers):
+                return
+            time.sleep(0.1)
+        raise LockStepError(
+            f"no bridge with commands of {list(controllers)} within {timeout_s:g} s"
+        )
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # the session may already be gone
+                continue
+        self.session.close()
+
+
+class WireEpisode(Episode):
+    """An episode whose decisions and commands travel over the wire (module docstring)."""
+
+    def __init__(self, spec: EpisodeSpec, link: VehicleLink, models: SimModels | None = None,
+                 mode: str = "lockstep", step_timeout_s: float = 5.0, rate: float = 1.0,
+                 max_stale_steps: int = 2, stop: threading.Event | None = None) -> None:
+        if mode not in ("lockstep", "free"):
+            raise ValueError(f"mode {mode!r}; allowed: ['lockstep', 'free']")
+        super().__init__(spec, models)
+        self.link = link
+        self.mode = mode
+        self.step_timeout_s = step_timeout_s
+        self.period_s = 0.1 / rate
+        self.max_stale_steps = max_stale_steps
+        self.stats = WireStats()
+        self.stop = stop or threading.Event()
+        self._seq = 0
+        self._prime_seq = PRIME_SEQ_BASE
+        self._next_step = 0.0
+        self._fwd = 0
+        self._rev = 0
+        self._last_ctl = ""
+
+    def _make_arbiter(self) -> None:
+        return None  # the bridge's
+
+    def _switches(self) -> tuple[int, int]:
+        return self._fwd, self._rev
+
+    # -- before t = 0: the safety controller drives, straight (the arbiter starts at t = 0)
+    def _prime_command(self, world: SegmentWorld, image: np.ndarray) -> Command:
+        seq = self._prime_seq
+        self._prime_seq += 1
+        link = self.link
+        link.frames_pub.put(encode_frame_sensors(FrameSensors(
+            seq, -0.1, float(world.ego.speed), policy_scalars(world), image, prime=True)))
+        link.idm_pub.put(encode_sensing(seq, self.safety.sense(world), prime=True))
+        cmd = link.wait(lambda: link.primes.pop(seq, None), self.step_timeout_s)
+        if cmd is None:
+            raise LockStepError(f"no priming command from {SAFE} within "
+                                f"{self.step_timeout_s:g} s")
+        return cmd  # type: ignore[no-any-return]
+
+    # -- each step ------------------------------------------------------------------------
+    def _control(self, obs: Observation, world: SegmentWorld, image: np.ndarray | None,
+                 t: float, res: EpisodeResult) -> tuple[Decision, Command]:
+        if self.stop.is_set():
+            raise KeyboardInterrupt
+        link = self.link
+        self._seq += 1
+        seq = self._seq
+        link.frames_pub.put(encode_frame_sensors(FrameSensors(
+            seq, t, float(world.ego.speed), policy_scalars(world), image)))
+        sent = time.perf_counter_ns()
+        link.obs_pub.put(self._observation(obs, seq))
+        if self.mode == "lockstep":
+            dm, fwd = self._lockstep(world, seq)
+        else:
+            dm, fwd = self._free(world, seq)
+        cmd = self._command(world, fwd, seq)
+        if fwd is not None and fwd.cmd_obs_seq == seq and fwd.command is not None:
+            self.stats.latency_ms.append((fwd.rx_ns - sent) / 1e6)
+            if fwd.cold:
+                res.cold_handovers += 1
+        d = self._decision(dm, fwd, obs.t_s)
+        self.stats.steps += 1
+        self.stats.controllers.append(d.controller)
+        self.stats.reasons.append(d.reason.value)
+        if cmd.abort_lane_change:
+            world.ego.target_lane_index = world.ego.lane_index
+        return d, cmd
+
+    def _lockstep(self, world: SegmentWorld, seq: int) -> tuple[DecisionMsg | None,
+                                                                 Forwarded | None]:
+        link = self.link
+        dm = link.wait(lambda: link.decisions.get(seq), self.step_timeout_s)
+        if dm is not None and dm.controller == SAFE:
+            # the safety controller's sensors run while it drives (as in the in-process loop)
+            link.idm_pub.put(encode_sensing(seq, self.safety.sense(world)))
+        ctl = None if dm is None else dm.controller
+
+        def answered() -> Forwarded | None:
+            for f in reversed(link.outputs):
+                if f.cmd_obs_seq == seq and f.controller == ctl and f.command is not None:
+                    return f
+            return None
+
+        fwd = link.wait(answered, self.step_timeout_s) if dm is not None else None
+        if fwd is None:
+            self.stats.timeouts += 1
+            with link._cv:
+                fwd = link.outputs[-1] if link.outputs else None
+        return dm, fwd
+
+    def _free(self, world: SegmentWorld, seq: int) -> tuple[DecisionMsg | None,
+                                                            Forwarded | None]:
+        link = self.link
+        now = time.monotonic()
+        if self._next_step == 0.0:
+            self._next_step = now
+        # the safety controller's sensors every step: nobody waits for the decision here
+        link.idm_pub.put(encode_sensing(seq, self.safety.sense(world)))
+        self._next_step += self.period_s
+        left = self._next_step - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        else:
+            self._next_step = time.monotonic()  # late: do not try to catch up
+        with link._cv:
+            dm = link.decisions.get(seq)
+            if dm is None and link.decisions:
+                dm = link.decisions[max(link.decisions)]
+            fwd = None
+            for f in reversed(link.outputs):
+                if f.command is not None or f.controller is None:
+                    fwd = f
+                    break
+        return dm, fwd
+
+    def _command(self, world: SegmentWorld, fwd: Forwarded | None, seq: int) -> Command:
+        speed = max(float(world.ego.speed), 0.0)
+        if fwd is not None and fwd.command is not None:
+            if fwd.cmd_obs_seq != seq:
+                self.stats.stale_steps += 1
+            age = seq - (fwd.cmd_obs_seq or 0)
+            c = fwd.command
+            if age <= self.max_stale_steps and math.isfinite(c.accel_mps2):
+                # the actuator's own limits: what highway-env's car can do
+                a = float(np.clip(c.accel_mps2, -8.0, 6.0))
+                return Command(max(a, -speed / 0.1), c.lane_change, c.abort_lane_change)
+        else:
+            self.stats.stale_steps += 1
+        self.stats.fallback_steps += 1
+        decel = fwd.fallback_decel_mps2 if fwd is not None and fwd.controller is None else 3.0
+        return Command(max(-decel, -speed / 0.1), 0)
+
+    def _decision(self, dm: DecisionMsg | None, fwd: Forwarded | None, t_s: float) -> Decision:
+        if dm is None:
+            ctl = fwd.controller if fwd is not None and fwd.controller else SAFE
+            return Decision(t_s, ctl, False, Reason.STALE_INPUT, fault=True,
+                            detail="no decision received for this step")
+        try:
+            reason = Reason(dm.reason)
+        except ValueError:
+            reason = Reason.INTERNAL_FAULT
+        kind = SwitchKind(dm.switch_kind) if dm.switch_kind in ("forward", "reverse") else None
+        if dm.switched and kind is SwitchKind.FORWARD:
+            self._fwd += 1
+        elif dm.switched and kind is SwitchKind.REVERSE:
+            self._rev += 1
+        act = None
+        if dm.speed_cap_mps is not None or dm.decel_request_mps2 is not None:
+            act = ControlAction(dm.speed_cap_mps, dm.decel_request_mps2)
+        return Decision(dm.t_s, dm.controller, dm.switched, reason, switch_kind=kind,
+                        shadow=dm.shadow, control_action=act)
+
+    def _observation(self, obs: Observation, seq: int) -> bytes:
+        mons = {}
+        for name, a in obs.monitors.items():
+            v = getattr(a, "verdict", a)
+            mons[name] = getattr(v, "name", str(v))
+        msg: dict[str, Any] = {
+            "v": 1,
+            "seq": seq,
+            "session": self.link.session_id,
+            "stamp_ns": time.time_ns(),
+            "t_s": obs.t_s,
+            "speed_mps": float(obs.speed_mps),
+            "features": {k: float(v) for k, v in obs.features.items()},
+            "monitors": mons,
+            "input_ages_ms": {k: float(v) for k, v in obs.input_ages_ms.items()},
+        }
+        if obs.segment is not None:
+            msg["segment"] = int(obs.segment)
+        if obs.segment_remaining_m is not None:
+            msg["segment_remaining_m"] = max(float(obs.segment_remaining_m), 0.0)
+        return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | None = None,
+          ready_timeout_s: float = 60.0, step_timeout_s: float = 5.0, rate: float = 1.0,
+          models_dir: str | None = None) -> dict[str, Any]:
+    """Run one episode over the wire; the result row, the per-step decisions and the wire's
+    counters (also written to ``out`` as JSON)."""
+    from .testbed import models_for
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    link = VehicleLink(connect)
+    interrupted = False
+    try:
+        link.wait_ready((PERFORMANT, SAFE), ready_timeout_s)
+        ep = WireEpisode(spec, link, models_for(models_dir), mode=mode,
+                         step_timeout_s=step_timeout_s, rate=rate, stop=stop)
+        try:
+            row = ep.run().row()
+        except KeyboardInterrupt:
+            interrupted = True
+            row = {}
+        stats = ep.stats
+        stats.bad_messages = link.bad
+    finally:
+        link.close()
+    result = {
+        "row": row,
+        "mode": mode,
+        "interrupted": interrupted,
+        "wire": stats.summary(),
+        "latency_ms": [round(x, 4) for x in stats.latency_ms],
+        "controllers": stats.controllers,
+        "reasons": stats.reasons,
+    }
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(result), encoding="utf-8")
+    return result
