@@ -123,6 +123,9 @@ class Fleet:
         p = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, env=self.env,
                              stdin=subprocess.DEVNULL)
         self.procs[name] = p
+        # who is running, for an operator (and the tests) to check that none is left over
+        pids = {n: q.pid for n, q in self.procs.items()}
+        (self.workdir / "pids.json").write_text(json.dumps(pids), encoding="utf-8")
         return p
 
     def log(self, name: str) -> str:

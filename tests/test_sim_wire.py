@@ -1,0 +1,145 @@
+"""The testbed over the wire (docs/sim-wire.md): vehicle, learned policy, IDM and the bridge
+as separate processes on loopback (real zenoh sessions, scouting off), against the
+in-process loop."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("highway_env")
+pytest.importorskip("zenoh")
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rta_sdk.integrations.sim.launch import launch
+from rta_sdk.integrations.sim.routes import Route, SegmentSpec
+from rta_sdk.integrations.sim.testbed import Episode, EpisodeSpec, models_for
+from rta_sdk.integrations.sim.wire import (
+    WireMessageError,
+    decode_decision,
+    decode_frame_sensors,
+    decode_output,
+    decode_prime,
+    decode_sensing,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+# a merge and a short highway: the DS arbiter switches forward on the fault and back once
+# it is over (seed 2), so the handover's warm-up and control action travel too
+MERGE = Route("merge1", (SegmentSpec("merge", density=6),
+                         SegmentSpec("highway", density=8, lanes=2, length_m=200.0)))
+NOT_COMPARED = {"wall_s", "steps_per_s", "planner_decisions", "planner_ms_mean",
+                "planner_ms_p99", "planner_iterations_mean"}
+
+
+def in_process(spec: EpisodeSpec) -> tuple[dict, list[tuple[str, str]]]:
+    steps: list[tuple[str, str]] = []
+    ep = Episode(spec, models_for(None))
+    row = ep.run(on_step=lambda f: steps.append((f.decision.controller,
+                                                 f.decision.reason.value))).row()
+    return row, steps
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie of ours counts as gone
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.split(")")[-1].split()[0] != "Z"
+
+
+def test_lockstep_over_zenoh_equals_the_in_process_loop(tmp_path: Path) -> None:
+    spec = EpisodeSpec(config="DS", fault="intermittent", seed=2, route=MERGE)
+    row, steps = in_process(spec)
+    assert row["forward_switches"] >= 1 and row["reverse_switches"] >= 1  # a real test
+    res = launch(spec, tmp_path, transport="zenoh", mode="lockstep", timeout_s=300)
+    assert res["exit_codes"] == {"bridge": 0, "learned": 0, "idm": 0, "vehicle": 0}
+    assert res["wire"]["timeouts"] == 0 and res["wire"]["bad_messages"] == 0
+    wire_steps = list(zip(res["controllers"], res["reasons"]))
+    assert len(wire_steps) == len(steps)
+    first = next((i for i, (a, b) in enumerate(zip(steps, wire_steps)) if a != b), None)
+    assert first is None, (first, steps[first or 0], wire_steps[first or 0])
+    w = res["row"]
+    assert {k: v for k, v in row.items() if k not in NOT_COMPARED} == {
+        k: v for k, v in w.items() if k not in NOT_COMPARED}
+    # the processes are gone, and the bridge wrote its records
+    pids = json.loads((tmp_path / "pids.json").read_text())
+    assert not [n for n, p in pids.items() if alive(p)]
+    recs = [json.loads(x) for x in (tmp_path / "records.jsonl").read_text().splitlines()]
+    assert any(r.get("switched") for r in recs)
+
+
+def test_the_launcher_stops_every_process_on_sigint(tmp_path: Path) -> None:
+    route = tmp_path / "route.json"
+    route.write_text(json.dumps(MERGE.to_dict()))
+    wd = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "rta_sdk", "sim", "launch", "--route",
+                          str(route), "--mode", "free", "--workdir", str(wd)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            log = wd / "vehicle.log"
+            if log.exists() and (wd / "pids.json").exists() and len(
+                    json.loads((wd / "pids.json").read_text())) == 4:
+                break
+            time.sleep(0.2)
+        time.sleep(3.0)  # the episode is under way
+        pids = json.loads((wd / "pids.json").read_text())
+        assert all(alive(x) for x in pids.values()), pids
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        for pid in json.loads((wd / "pids.json").read_text()).values():
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    assert p.returncode == 130, err.decode()[-2000:]
+    assert b"every process stopped" in err
+    assert not [n for n, x in pids.items() if alive(x)]
+    assert "rta bridge: stopped, records flushed" in (wd / "bridge.log").read_text()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_no_payload_breaks_the_wire_decoders(data: bytes) -> None:
+    for decode in (decode_decision, decode_frame_sensors, decode_sensing, decode_prime,
+                   lambda b: decode_output(b, 0)):
+        try:
+            decode(data)
+        except WireMessageError:
+            pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(),
+                    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8),
+                                                                          c, max_size=6),
+                    max_leaves=20))
+def test_no_json_value_breaks_the_wire_decoders(value: object) -> None:
+    for key in ("command", "controller", "obs_seq", "seq", "t_s", "speed_mps"):
+        for doc in ({key: value}, {"v": 1, "controller": "idm", "command": {"accel_mps2": value,
+                                                                            key: value}}):
+            data = json.dumps(doc, allow_nan=True).encode()
+            for decode in (decode_decision, decode_sensing, decode_prime,
+                           lambda b: decode_output(b, 0)):
+                try:
+                    decode(data)
+                except WireMessageError:
+                    pass
