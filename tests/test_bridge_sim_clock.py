@@ -127,7 +127,7 @@ def test_the_default_clock_is_the_bridges(tmp_path: Path) -> None:
 
 
 def test_bad_clock_source_is_a_config_error(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="clock.source"):
+    with pytest.raises(ConfigError, match=r"clock\.source"):
         bridge_cfg(tmp_path, '[clock]\nsource = "gps"\n')
 
 

@@ -17,6 +17,8 @@ import pytest
 pytest.importorskip("highway_env")
 pytest.importorskip("zenoh")
 
+import contextlib
+
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -102,7 +104,7 @@ def test_the_launcher_stops_every_process_on_sigint(tmp_path: Path) -> None:
         pids = json.loads((wd / "pids.json").read_text())
         assert all(alive(x) for x in pids.values()), pids
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
+        _out, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
@@ -121,10 +123,8 @@ def test_the_launcher_stops_every_process_on_sigint(tmp_path: Path) -> None:
 def test_no_payload_breaks_the_wire_decoders(data: bytes) -> None:
     for decode in (decode_decision, decode_frame_sensors, decode_sensing, decode_prime,
                    lambda b: decode_output(b, 0)):
-        try:
+        with contextlib.suppress(WireMessageError):
             decode(data)
-        except WireMessageError:
-            pass
 
 
 @settings(max_examples=200, deadline=None)
@@ -139,7 +139,5 @@ def test_no_json_value_breaks_the_wire_decoders(value: object) -> None:
             data = json.dumps(doc, allow_nan=True).encode()
             for decode in (decode_decision, decode_sensing, decode_prime,
                            lambda b: decode_output(b, 0)):
-                try:
+                with contextlib.suppress(WireMessageError):
                     decode(data)
-                except WireMessageError:
-                    pass
