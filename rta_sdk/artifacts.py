@@ -30,6 +30,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from .errors import ModelLoadError
+from .schema import Feature, FeatureKind, FeatureSchema
 
 if sys.version_info >= (3, 11):
     from importlib.resources.abc import Traversable
@@ -118,6 +119,22 @@ class ModelSet:
         if not isinstance(spec, Mapping):
             raise ModelLoadError(f"{self.label}/{MANIFEST}: no {key!r} entry")
         return spec
+
+    def feature_schema(self, key: str = "surrogate") -> FeatureSchema:
+        """The feature schema entry ``key``'s models were trained on (its ``schema`` rows:
+        name, kind, low, high, unit, integer), or ModelLoadError."""
+        rows = self.entry(key).get("schema")
+        where = f"{self.label}/{MANIFEST}: {key}.schema"
+        if not isinstance(rows, list) or not rows:
+            raise ModelLoadError(f"{where}: missing or empty")
+        try:
+            return FeatureSchema(
+                Feature(str(r["name"]), FeatureKind(r["kind"]), float(r["low"]),
+                        float(r["high"]), str(r.get("unit", "")), bool(r.get("integer", False)))
+                for r in rows
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ModelLoadError(f"{where}: malformed ({exc})") from exc
 
     def _resolve(self, name: object) -> Traversable | Path:
         where = f"{self.label}/{MANIFEST}"

@@ -85,6 +85,25 @@ def test_lockstep_over_zenoh_equals_the_in_process_loop(tmp_path: Path) -> None:
     assert any(r.get("switched") for r in recs)
 
 
+def test_lockstep_over_can_equals_the_in_process_loop(tmp_path: Path) -> None:
+    pytest.importorskip("can")
+    pytest.importorskip("msgpack")  # python-can's udp_multicast
+    spec = EpisodeSpec(config="DS", fault="intermittent", seed=2, route=MERGE)
+    row, steps = in_process(spec)
+    res = launch(spec, tmp_path, transport="can", mode="lockstep", timeout_s=300)
+    assert res["exit_codes"] == {"gateway": 0, "learned": 0, "idm": 0, "vehicle": 0}
+    assert res["wire"]["timeouts"] == 0 and res["wire"]["bad_messages"] == 0
+    wire_steps = list(zip(res["controllers"], res["reasons"]))
+    first = next((i for i, (a, b) in enumerate(zip(steps, wire_steps)) if a != b), None)
+    assert first is None and len(wire_steps) == len(steps), first
+    w = res["row"]
+    assert {k: v for k, v in row.items() if k not in NOT_COMPARED} == {
+        k: v for k, v in w.items() if k not in NOT_COMPARED}
+    pids = json.loads((tmp_path / "pids.json").read_text())
+    assert not [n for n, p in pids.items() if alive(p)]
+    assert "rta can-gateway: stopped, records flushed" in (tmp_path / "gateway.log").read_text()
+
+
 def test_the_launcher_stops_every_process_on_sigint(tmp_path: Path) -> None:
     route = tmp_path / "route.json"
     route.write_text(json.dumps(MERGE.to_dict()))

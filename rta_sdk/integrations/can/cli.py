@@ -76,6 +76,9 @@ def add_parser(sub: Any) -> None:
         help="write per-log summaries and the aggregate as JSON",
     )
     p.set_defaults(func=run)
+    from .gateway_cli import add_parser as add_gateway_parser
+
+    add_gateway_parser(sub)  # rta can-gateway
 
 
 def _err(msg: str) -> None:

@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from rta_sdk import ConfigError, Observation, av_schema
+from rta_sdk import ConfigError, FeatureSchema, Observation, av_schema
 from rta_sdk.types import Assessment, Verdict
 
 from .checks import ChecksumFn, CounterCheck, checksum, toyota_checksum
@@ -336,6 +336,10 @@ class FrameDecoder:
         return out
 
 
+# role-monitor signals: the verdict's code (any other value: no verdict this step)
+_VERDICT_CODES = {0: Verdict.OK, 1: Verdict.WARNING, 2: Verdict.CRITICAL, 3: Verdict.UNKNOWN}
+
+
 class ObservationBuilder:
     """Turns the decoder's latest values into arbiter observations at the step rate.
 
@@ -346,13 +350,28 @@ class ObservationBuilder:
     ``use_kalman=False`` the speed is the median of the fresh sources and there is no check.
     """
 
-    def __init__(self, smap: SignalMap, decoder: FrameDecoder, use_kalman: bool = True) -> None:
+    def __init__(
+        self,
+        smap: SignalMap,
+        decoder: FrameDecoder,
+        use_kalman: bool = True,
+        schema: FeatureSchema | None = None,
+    ) -> None:
         from rta_sdk.monitors.kalman import SpeedEstimator
 
         self.map = smap
         self.dec = decoder
+        use_kalman = use_kalman and smap.speed_check.enabled
         self.speed_sources = [s.name for s in smap.signals if s.role == "speed"]
-        self._feature_sig = [(s.name, s.feature) for s in smap.signals if s.role != "speed"]
+        self._feature_sig = [
+            (s.name, s.feature) for s in smap.signals if s.role in ("feature", "failure")
+        ]
+        self._monitor_sig = [s.name for s in smap.signals if s.role == "monitor"]
+        self._age_sig = [(s.name, s.input) for s in smap.signals if s.role == "input_age"]
+        self._segment_sig = next((s.name for s in smap.signals if s.role == "segment"), None)
+        self._remaining_sig = next(
+            (s.name for s in smap.signals if s.role == "segment_remaining"), None
+        )
         self._max_age = {s.name: s.max_age_ms for s in smap.signals}
         self.kalman: SpeedEstimator | None = None
         if use_kalman and self.speed_sources:
@@ -369,7 +388,7 @@ class ObservationBuilder:
                 resync_s=sc.resync_s,
             )
         self._monitor_names = {n: source_monitor(n) for n in self.speed_sources}
-        schema = av_schema()
+        schema = schema or av_schema()
         self._defaults = {f.name: float(max(f.low, min(f.high, 0.0))) for f in schema.features}
         self._defaults.update(smap.features)
         self._last_fed: dict[str, float] = {}
@@ -406,10 +425,23 @@ class ObservationBuilder:
                 vals[n][0] for n in self.speed_sources if n in vals and ages[n] <= self._max_age[n]
             ]
             speed = max(statistics.median(fresh), 0.0) if fresh else 0.0
+        for name in self._monitor_sig:
+            v = vals.get(name)
+            verdict = _VERDICT_CODES.get(int(v[0])) if v is not None else None
+            if verdict is not None:
+                monitors[name] = verdict
+        for name, inp in self._age_sig:
+            v = vals.get(name)
+            if v is not None:  # as old at the sender, plus the frame's own age
+                ages[inp] = max(v[0], 0.0) + ages[name]
+        seg = vals.get(self._segment_sig) if self._segment_sig else None
+        rem = vals.get(self._remaining_sig) if self._remaining_sig else None
         return Observation(
             t_s=t,
             speed_mps=speed,
             features=feats,
             monitors=monitors,
             input_ages_ms=ages,
+            segment=None if seg is None else int(seg[0]),
+            segment_remaining_m=None if rem is None else max(rem[0], 0.0),
         )

@@ -29,6 +29,14 @@ charge (or warming up to take over) with no command frame within ``max_command_a
 stale: the ``active_commands`` monitor turns CRITICAL and the arbiter switches forward.
 Until the first decision, only the safety controller's frames are forwarded.
 
+Simulation (docs/sim-wire.md): with ``step.on = "message"`` the arbiter steps once per frame
+of that message (a simulator sends it last in each step) instead of at ``step.rate_hz``; with
+``gateway.clock = "frames"`` the gateway's time is the sender's (the role-``time`` signal of
+that message), through the :class:`~rta_sdk.clock.ManualClock` given as ``sim_clock`` (the
+arbiter's clock too), so that a simulator in lock-step gets the decisions of its in-process
+loop; ``gateway.decision_message`` names a frame sent on the output bus after each step
+(who is in charge, who warms up, the control action).
+
 One owner per bus; use as a context manager; works with any python-can interface (the
 tests use ``virtual``).
 """
@@ -43,7 +51,8 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
-from rta_sdk import Arbiter, Decision, RtaError
+from rta_sdk import Arbiter, Decision, FeatureSchema, Reason, RtaError
+from rta_sdk.clock import ManualClock
 from rta_sdk.types import Assessment, Verdict
 
 from .decode import FrameDecoder, ObservationBuilder
@@ -69,6 +78,19 @@ class _MinWindow:
         return q[0][1]
 
 
+def _message(db: Any | None, name: str, where: str) -> Any:
+    if db is None:
+        raise RtaError(f"{where}: {name!r} needs a DBC")
+    try:
+        return db.get_message_by_name(name)
+    except KeyError:
+        raise RtaError(f"{where}: {name!r} is not a message of the DBC") from None
+
+
+def _frame_id(db: Any | None, name: str, where: str) -> int:
+    return int(_message(db, name, where).frame_id)
+
+
 class CanGateway:
     def __init__(
         self,
@@ -82,6 +104,8 @@ class CanGateway:
         timestamps: str | None = None,
         wall_clock: Callable[[], float] = time.time,
         mono_clock: Callable[[], float] = time.monotonic,
+        schema: FeatureSchema | None = None,
+        sim_clock: ManualClock | None = None,
     ) -> None:
         gw = smap.gateway
         self.map = smap
@@ -89,7 +113,19 @@ class CanGateway:
         self.bus_in, self.bus_out = bus_in, bus_out
         self._cmd = {i: c.controller for c in smap.commands for i in c.ids}
         self.decoder = FrameDecoder(smap, db, self._cmd)
-        self.builder = ObservationBuilder(smap, self.decoder)
+        self.builder = ObservationBuilder(smap, self.decoder, schema=schema)
+        # simulation: steps on a message, time from its frames (module docstring)
+        self._step_id: int | None = None
+        if smap.step.on == "message":
+            self._step_id = _frame_id(db, smap.step.message, "step.message")
+        self._frames_clock = gw.clock == "frames"
+        self._time_sig = next((s.name for s in smap.signals if s.role == "time"), None)
+        self._sim = sim_clock
+        self._sim_t = 0.0
+        self._decision_msg: Any = None
+        if gw.decision_message:
+            self._decision_msg = _message(db, gw.decision_message, "gateway.decision_message")
+        self._reasons = {r: i for i, r in enumerate(Reason)}
         age_ms = gw.max_command_age_ms if max_command_age_ms is None else max_command_age_ms
         self.max_cmd_age_s = age_ms / 1e3
         self.timestamps = timestamps or gw.timestamps
@@ -110,11 +146,16 @@ class CanGateway:
 
     # -- time ----------------------------------------------------------------------------
     def now(self) -> float:
-        """Gateway time [s]: monotonic, from the gateway's creation."""
+        """Gateway time [s]: monotonic, from the gateway's creation (simulation time with
+        ``gateway.clock = "frames"``)."""
+        if self._frames_clock:
+            return self._sim_t
         return self._mono() - self._t0
 
     def frame_time(self, msg: Any) -> float:
         """When ``msg`` was sent, in gateway time [s] (see the module doc for the rule)."""
+        if self._frames_clock:
+            return self._sim_t  # received now, in simulation time
         wall, mono = self._wall(), self._mono()
         raw = wall - float(msg.timestamp)
         if self.timestamps == "host":
@@ -145,7 +186,27 @@ class CanGateway:
                 else:
                     self.counts[f"forwarded:{owner}"] += 1
             return
-        self.decoder.feed(t, fid, bytes(msg.data), bool(msg.is_error_frame))
+        ok = self.decoder.feed(t, fid, bytes(msg.data), bool(msg.is_error_frame))
+        if fid == self._step_id and ok:
+            if self._frames_clock:
+                self._advance()
+            self.step()
+
+    def _advance(self) -> None:
+        """Simulation time: the step message's time signal moves the clock (never back)."""
+        vals = self.decoder.values
+        v = vals.get(self._time_sig) if self._time_sig else None
+        if v is None or not v[0] > self._sim_t:
+            return
+        t = v[0]
+        self._sim_t = t
+        if self._sim is not None:
+            ns = round(t * 1e9)
+            if ns > self._sim.now_ns():
+                self._sim.set_ns(ns)
+        spec = self.decoder.specs.get(self._step_id) if self._step_id is not None else None
+        for name, _, _ in spec.signals if spec is not None else ():
+            vals[name] = (vals[name][0], t)  # the step message itself arrived at its time
 
     def drain_backlog(self) -> int:
         """Drop (and count) every frame already queued on the input bus."""
@@ -177,7 +238,41 @@ class CanGateway:
         d = self.arbiter.step(dataclasses.replace(obs, monitors=mons))
         self.decision = d
         self._in_charge = d.controller
+        if self._decision_msg is not None:
+            self._send_decision(d)
         return d
+
+    def _send_decision(self, d: Decision) -> None:
+        import can
+
+        ids = [c.id for c in self.arbiter.controllers]
+        act = d.control_action
+        cap = None if act is None else act.speed_cap_mps
+        vals = self.decoder.values
+        seq = next((vals[s.name][0] for s in self.map.signals
+                    if s.role == "sequence" and s.name in vals), 0.0)
+        try:
+            data = self._decision_msg.encode({
+                "T_S": d.t_s,
+                "OBS_SEQ": int(seq),
+                "CONTROLLER": ids.index(d.controller),
+                "SHADOW": 255 if d.shadow is None else ids.index(d.shadow),
+                "SWITCHED": int(d.switched),
+                "SWITCH_KIND": 0 if d.switch_kind is None else (
+                    1 if d.switch_kind.value == "forward" else 2),
+                "REASON": self._reasons.get(d.reason, 255),
+                "HAS_CAP": int(cap is not None),
+                "SPEED_CAP": 0.0 if cap is None else float(cap),
+                "DECEL": float(act.decel_request_mps2 or 0.0) if act is not None else 0.0,
+            })
+            m = self._decision_msg
+            self.bus_out.send(can.Message(arbitration_id=m.frame_id, data=data,
+                                          is_extended_id=m.is_extended_frame,
+                                          is_fd=len(data) > 8))
+        except Exception:  # a full bus, a value the frame cannot hold: counted, never raised
+            self.counts["decision-send-error"] += 1
+        else:
+            self.counts["decisions"] += 1
 
     def poll(self) -> Decision:
         """Handle every frame already received, then step once (for callers that drive the
@@ -206,6 +301,10 @@ class CanGateway:
         recv, handle = self.bus_in.recv, self.handle
         next_step = mono()
         try:
+            while self._step_id is not None and not self._stop.is_set():
+                msg = recv(timeout=0.1)  # the step message steps the arbiter (handle)
+                if msg is not None:
+                    handle(msg)
             while not self._stop.is_set():
                 wait = next_step - mono()
                 msg = recv(timeout=wait) if wait > 0 else recv(timeout=0)

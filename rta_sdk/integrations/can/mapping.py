@@ -83,12 +83,24 @@ class DbcConfig:
 @dataclass(frozen=True, slots=True)
 class StepConfig:
     rate_hz: float = 20.0
+    # rate: the arbiter steps at rate_hz; message: once per frame of this DBC message (a
+    # simulator in lock-step sends it last in each step)
+    on: Literal["rate", "message"] = "rate"
+    message: str = ""
 
 
 @dataclass(frozen=True, slots=True)
 class SignalConfig:
     name: str
-    role: Literal["speed", "feature", "failure"] = "speed"
+    # speed | feature | failure; and for a simulator on the bus: monitor (a verdict code:
+    # 0 OK, 1 WARNING, 2 CRITICAL, 3 UNKNOWN, anything else absent), input_age (the age
+    # [ms] of the arbiter input named by `input`, measured by the sender), time (the
+    # sender's clock [s]), segment, segment_remaining (the route position [m]), sequence
+    # (the sender's step counter, echoed in the gateway's decision message)
+    role: Literal[
+        "speed", "feature", "failure", "monitor", "input_age", "time", "segment",
+        "segment_remaining", "sequence",
+    ] = "speed"
     message: str = ""
     signal: str = ""
     id: int = -1
@@ -100,6 +112,7 @@ class SignalConfig:
     offset: float = 0.0
     unit_factor: float = 1.0
     feature: str = ""  # for role feature / failure: the schema feature it sets
+    input: str = ""  # for role input_age: the arbiter input whose age it carries
     max_age_ms: float = 200.0
     safety_relevant: bool = True
     checksum: str = "none"  # a name in checks.checksum_names()
@@ -124,6 +137,7 @@ class SpeedCheckConfig:
     max_gap_s: float = 0.5
     noise_frac: float = 0.01  # noise growing with speed (tyre radius, calibration)
     resync_s: float = 0.25
+    enabled: bool = True  # false: the speed is the median of the fresh sources, unchecked
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +148,14 @@ class GatewayConfig:
     timestamps: Literal["host", "device"] = "host"
     offset_window_s: float = 10.0  # device timestamps: offset = min delay over this window
     max_clock_ahead_ms: float = 5.0  # host timestamps: a frame from further ahead is counted
+    # host: the gateway's own monotonic clock; frames: simulation time, the value of the
+    # role-time signal (needs step.on = "message"): receive times, ages and the arbiter's
+    # time all read it
+    clock: Literal["host", "frames"] = "host"
+    # a DBC message the gateway sends on the output bus after each step: who is in charge,
+    # who warms up, the control action (signals: T_S, OBS_SEQ, CONTROLLER, SHADOW, SWITCHED,
+    # SWITCH_KIND, REASON, HAS_CAP, SPEED_CAP, DECEL; docs/sim-wire.md)
+    decision_message: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,6 +219,8 @@ def load_map(path: str | Path | Traversable) -> SignalMap:
             problems.append(f"signals[{i}].signal: missing for message {s.message!r}")
         if s.role in ("feature", "failure") and not s.feature:
             problems.append(f"signals[{i}].feature: required for role {s.role!r}")
+        if s.role == "input_age" and not s.input:
+            problems.append(f"signals[{i}].input: required for role 'input_age'")
         if s.length < 1 or s.length > 8 or s.start_byte < 0 or s.start_byte + s.length > 64:
             problems.append(f"signals[{i}]: byte layout outside the frame")
         if not (s.max_age_ms > 0 and math.isfinite(s.max_age_ms)):
@@ -225,6 +249,14 @@ def load_map(path: str | Path | Traversable) -> SignalMap:
     if not (0 <= sc.noise_frac < 1):
         problems.append("speed_check.noise_frac: must be in [0, 1)")
     gw = m.gateway
+    if m.step.on == "message" and not m.step.message:
+        problems.append("step.message: required with step.on = 'message'")
+    if gw.clock == "frames" and (
+        m.step.on != "message" or not any(s.role == "time" for s in m.signals)
+    ):
+        problems.append(
+            "gateway.clock = 'frames': needs step.on = 'message' and a role-time signal"
+        )
     for key in ("max_command_age_ms", "offset_window_s", "max_clock_ahead_ms"):
         v = getattr(gw, key)
         if not (v > 0 and math.isfinite(v)):
@@ -263,6 +295,9 @@ def arbiter_config(m: SignalMap, base: RtaConfig | None = None) -> RtaConfig:
 
     cfg = base or load_config()
     inputs = [InputConfig(s.name, s.max_age_ms, s.safety_relevant) for s in m.signals]
+    # the base config's own inputs (a camera's), whose ages come in role-input_age signals
+    names = {i.name for i in inputs}
+    inputs += [i for i in cfg.monitors.inputs if i.name not in names]
     return dataclasses.replace(cfg, monitors=dataclasses.replace(cfg.monitors, inputs=inputs))
 
 

@@ -18,6 +18,7 @@ decode is counted and dropped; nothing a peer sends ends the process.
 
 from __future__ import annotations
 
+import math
 import queue
 import signal
 import sys
@@ -187,26 +188,68 @@ class IdmBrain(Brain):
         return cmd, False
 
 
+def _open_retrying(connect: str, timeout_s: float = 30.0) -> Any:
+    """The side channel's router may still be starting (the CAN deployment's vehicle)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            return open_session(connect)
+        except Exception:
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.2)
+
+
 def serve_controller(kind: str, connect: str, models_dir: str | None = None,
-                     garbage: bool = False, stop: threading.Event | None = None) -> int:
+                     garbage: bool = False, stop: threading.Event | None = None,
+                     can_buses: tuple[str, str] | None = None) -> int:
     """Run one controller process until SIGTERM/SIGINT (or ``stop``). ``garbage``: a faulty
-    controller that publishes malformed commands instead (the fault matrix)."""
+    controller that publishes malformed commands instead (the fault matrix). ``can_buses``
+    (vehicle bus, actuator bus): commands as CAN frames, decisions from the gateway's frames
+    (:mod:`.wire_can`); the sensors still come on the side channel ``connect``."""
     if kind not in ("learned", "idm"):
         raise ValueError(f"kind {kind!r}; allowed: ['learned', 'idm']")
     stop = stop or threading.Event()
-    session = open_session(connect)
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=1024)
+    session = _open_retrying(connect)
+    inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1024)
     seq = [0]
     sid = new_session()
-    out = fast_publisher(session, command_key(kind))
     prime_pub = fast_publisher(session, PRIME_IDM) if kind == "idm" else None
+    readers: list[Any] = []
+    if can_buses is None:
+        out = fast_publisher(session, command_key(kind))
+
+        def send_body(n: int, body: dict[str, Any]) -> None:
+            out.put(_garbage(n) if garbage else encode_command(kind, n, sid, body))
+    else:
+        from .wire_can import BusReader, HighwayDbc, open_bus, send
+
+        dbc = HighwayDbc()
+        veh = open_bus(can_buses[0])
+        cmd_id = dbc.commands[kind].frame_id
+        dec_id = dbc.decision.frame_id
+
+        def send_body(n: int, body: dict[str, Any]) -> None:
+            if garbage:
+                send(veh, cmd_id, _garbage_frame(n))
+            else:
+                send(veh, *dbc.command_frame(kind, body))
+
+        def on_frame(fid: int, data: bytes) -> None:
+            if fid != dec_id:
+                return
+            try:
+                inbox.put_nowait(("decision", dbc.decision_msg(data)))
+            except WireMessageError:
+                brain.counters.reject("decision frame")
+            except queue.Full:
+                brain.counters.reject("inbox-full")
+
+        readers.append(BusReader(open_bus(can_buses[1]), on_frame))
 
     def publish(body: dict[str, Any]) -> None:
         seq[0] += 1
-        if garbage:
-            out.put(_garbage(seq[0]))
-            return
-        out.put(encode_command(kind, seq[0], sid, body))
+        send_body(seq[0], body)
 
     def prime(pseq: int, body: dict[str, Any]) -> None:
         if prime_pub is not None:
@@ -224,11 +267,10 @@ def serve_controller(kind: str, connect: str, models_dir: str | None = None,
                 brain.counters.reject("inbox-full")
         return cb
 
-    subs = [
-        subscribe(session, DECISIONS, put("decision")),
-        subscribe(session, SENSORS_LEARNED if kind == "learned" else SENSORS_IDM,
-                  put("sensors")),
-    ]
+    subs = [subscribe(session, SENSORS_LEARNED if kind == "learned" else SENSORS_IDM,
+                      put("sensors"))]
+    if can_buses is None:
+        subs.append(subscribe(session, DECISIONS, put("decision")))
     token = session.liveliness().declare_token(f"rta/sim/controller/{kind}/alive")
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -251,7 +293,8 @@ def serve_controller(kind: str, connect: str, models_dir: str | None = None,
                 continue
             try:
                 if tag == "decision":
-                    brain.on_decision(decode_decision(data))
+                    brain.on_decision(data if isinstance(data, DecisionMsg)
+                                      else decode_decision(data))
                 elif isinstance(brain, LearnedBrain):
                     brain.on_sensors(decode_frame_sensors(data))
                 else:
@@ -263,6 +306,10 @@ def serve_controller(kind: str, connect: str, models_dir: str | None = None,
                 print(f"rta sim controller: {kind}: {type(exc).__name__}: {exc}",
                       file=sys.stderr, flush=True)
     finally:
+        for r in readers:
+            r.close()
+        if can_buses is not None:
+            veh.shutdown()
         for s in subs:
             s.undeclare()
         token.undeclare()
@@ -271,6 +318,19 @@ def serve_controller(kind: str, connect: str, models_dir: str | None = None,
     print(f"rta sim controller: {kind} stopped ({c.commands} commands, {c.standby} standby, "
           f"rejected {c.bad})", flush=True)
     return 0
+
+
+def _garbage_frame(n: int) -> bytes:
+    """A broken controller on CAN: short frames, NaN and absurd accelerations."""
+    import struct
+
+    forms = (
+        b"\x01\x02",
+        struct.pack("<dIb", math.nan, 1, 0) + b"\x00" * 3,
+        struct.pack("<dIb", 1e308, 1, 7) + b"\x00" * 3,
+        bytes(16),  # all zeros: an accel of 0 answering step 0, every time
+    )
+    return forms[n % len(forms)]
 
 
 def _garbage(n: int) -> bytes:

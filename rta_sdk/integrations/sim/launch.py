@@ -158,8 +158,8 @@ class Fleet:
 
     def close(self) -> dict[str, int | None]:
         codes = {}
-        # the vehicle first, the bridge last (it flushes the records)
-        for name in sorted(self.procs, key=lambda n: (n == "bridge", n)):
+        # the vehicle first, the arbiter last (it flushes the records)
+        for name in sorted(self.procs, key=lambda n: (n in ("bridge", "gateway"), n)):
             codes[name] = self.stop(name)
         for f in self._logs:
             f.close()
@@ -197,12 +197,57 @@ def start_bridge(fleet: Fleet, spec: EpisodeSpec, port: int, clock: str,
         raise RuntimeError(f"the bridge did not start:\n{fleet.log(name)[-2000:]}")
 
 
-def start_controllers(fleet: Fleet, connect: str, garbage: str = "") -> None:
+def start_gateway(fleet: Fleet, spec: EpisodeSpec, buses: tuple[str, str], clock: str,
+                  name: str = "gateway") -> None:
+    from .wire_can import map_path
+
+    wd = fleet.workdir
+    (wd / "arbiter.toml").write_text(toml_dumps(arbiter_mapping(spec)), encoding="utf-8")
+    fleet.start(name, rta("can-gateway", "--map", map_path(), "--config",
+                          str(wd / "arbiter.toml"), "--schema", "model-set", "--input", buses[0],
+                          "--output", buses[1], "--fd", "--clock", clock,
+                          "--records", str(wd / "records.jsonl")))
+    if not fleet.wait_line(name, "rta can-gateway: serving", 60.0):
+        raise RuntimeError(f"the gateway did not start:\n{fleet.log(name)[-2000:]}")
+
+
+def can_buses() -> tuple[str, str]:
+    """Two udp_multicast buses of this launch: their own groups and ports (a socket of one
+    binds its port on every group, so two launches must not share ports)."""
+    import random
+
+    rng = random.Random()
+    out = []
+    for _ in range(2):
+        group = f"239.{rng.randrange(64, 250)}.{rng.randrange(1, 250)}.{rng.randrange(1, 250)}"
+        out.append(f"udp_multicast:{group}@{free_udp_port()}")
+    return out[0], out[1]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return int(s.getsockname()[1])
+
+
+def transport_args(buses: tuple[str, str] | None) -> list[str]:
+    if buses is None:
+        return ["--transport", "zenoh"]
+    return ["--transport", "can", "--vehicle-bus", buses[0], "--actuator-bus", buses[1]]
+
+
+def start_controllers(fleet: Fleet, connect: str, garbage: str = "",
+                      buses: tuple[str, str] | None = None) -> None:
     for kind in ("learned", "idm"):
-        args = ["sim", "controller", "--kind", kind, "--connect", connect]
-        if garbage == kind:
-            args.append("--garbage")
-        fleet.start(kind, rta(*args))
+        start_controller(fleet, kind, connect, garbage == kind, buses)
+
+
+def start_controller(fleet: Fleet, kind: str, connect: str, garbage: bool = False,
+                     buses: tuple[str, str] | None = None, name: str = "") -> None:
+    args = ["sim", "controller", "--kind", kind, "--connect", connect, *transport_args(buses)]
+    if garbage:
+        args.append("--garbage")
+    fleet.start(name or kind, rta(*args))
 
 
 def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
@@ -210,8 +255,8 @@ def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
            ) -> dict[str, Any]:
     """One episode over the wire; the vehicle's result (:func:`~.serve.serve`) plus each
     process's exit code."""
-    if transport != "zenoh":
-        raise ValueError(f"transport {transport!r}; allowed: ['zenoh']")
+    if transport not in ("zenoh", "can"):
+        raise ValueError(f"transport {transport!r}; allowed: ['zenoh', 'can']")
     wd = Path(workdir)
     wd.mkdir(parents=True, exist_ok=True)
     if isinstance(spec.route, Route):
@@ -223,7 +268,7 @@ def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
     port = free_port()
     connect = f"tcp/127.0.0.1:{port}"
     out = wd / "vehicle.json"
-    clock = "observation" if mode == "lockstep" else "bridge"
+    buses = can_buses() if transport == "can" else None
     stopping = []
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -238,11 +283,18 @@ def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
             break
     try:
         with Fleet(wd) as fleet:
-            start_bridge(fleet, spec, port, clock)
-            start_controllers(fleet, connect)
-            vehicle = fleet.start("vehicle", rta("sim", "serve", "--connect", connect, "--mode",
-                                                 mode, "--rate", str(rate), "--out", str(out),
-                                                 *spec_args(spec)))
+            vargs = rta("sim", "serve", "--connect", connect, "--mode", mode, "--rate",
+                        str(rate), "--out", str(out), *transport_args(buses), *spec_args(spec))
+            if buses is None:
+                start_bridge(fleet, spec, port, "observation" if mode == "lockstep" else "bridge")
+                start_controllers(fleet, connect)
+                vehicle = fleet.start("vehicle", vargs)
+            else:
+                start_gateway(fleet, spec, buses, "frames" if mode == "lockstep" else "host")
+                vehicle = fleet.start("vehicle", vargs)  # the side channel's router
+                if not fleet.wait_line("vehicle", "rta sim serve: can on", 60.0):
+                    raise RuntimeError(f"the vehicle did not start:\n{fleet.log('vehicle')}")
+                start_controllers(fleet, connect, buses=buses)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 vehicle.wait(timeout_s)  # then stopped like the others
             codes = fleet.close()

@@ -103,8 +103,8 @@ class VehicleLink:
     """The vehicle's Zenoh session: publishers for its observation and sensors, the
     bridge's outputs and decisions and the safety controller's priming commands in."""
 
-    def __init__(self, connect: str) -> None:
-        self.session = open_session(connect)
+    def __init__(self, connect: str, mode: str = "client") -> None:
+        self.session = open_session(connect, mode)
         s = self.session
         self.obs_pub = fast_publisher(s, OBSERVATION)
         self.frames_pub = fast_publisher(s, SENSORS_LEARNED)
@@ -170,6 +170,9 @@ class VehicleLink:
                     return None
                 self._cv.wait(left)
 
+    def send_observation(self, obs: Observation, seq: int) -> None:
+        self.obs_pub.put(observation_json(obs, seq, self.session_id))
+
     def bridge_status(self, timeout_s: float = 1.0) -> dict[str, Any] | None:
         try:
             for reply in self.session.get(STATUS, timeout=timeout_s):
@@ -200,6 +203,99 @@ class VehicleLink:
             except Exception:  # the session may already be gone
                 continue
         self.session.close()
+
+
+def observation_json(obs: Observation, seq: int, session: str) -> bytes:
+    """The observation as the bridge's wire format v1 (docs/bridge.md)."""
+    mons = {}
+    for name, a in obs.monitors.items():
+        v = getattr(a, "verdict", a)
+        mons[name] = getattr(v, "name", str(v))
+    msg: dict[str, Any] = {
+        "v": 1,
+        "seq": seq,
+        "session": session,
+        "stamp_ns": time.time_ns(),
+        "t_s": obs.t_s,
+        "speed_mps": float(obs.speed_mps),
+        "features": {k: float(v) for k, v in obs.features.items()},
+        "monitors": mons,
+        "input_ages_ms": {k: float(v) for k, v in obs.input_ages_ms.items()},
+    }
+    if obs.segment is not None:
+        msg["segment"] = int(obs.segment)
+    if obs.segment_remaining_m is not None:
+        msg["segment_remaining_m"] = max(float(obs.segment_remaining_m), 0.0)
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
+class CanVehicleLink(VehicleLink):
+    """The vehicle on CAN (:mod:`.wire_can`): its state frames on the vehicle bus, the
+    forwarded command frames and the gateway's decisions from the actuator bus; the side
+    channel (frames, perception, priming) on a Zenoh router the vehicle runs itself."""
+
+    def __init__(self, side_listen: str, vehicle_bus: str, actuator_bus: str) -> None:
+        from .wire_can import CONTROLLER_OF, BusReader, HighwayDbc, open_bus
+
+        super().__init__(side_listen, mode="router")
+        self.dbc = HighwayDbc()
+        self._ids = CONTROLLER_OF
+        self.veh = open_bus(vehicle_bus)
+        self.seen: dict[str, int] = {}  # command frames on the vehicle bus, per controller
+        self.forwarded_any = 0
+        self._readers = [BusReader(open_bus(actuator_bus), self._on_actuator),
+                         BusReader(open_bus(vehicle_bus), self._on_vehicle_bus)]
+
+    def send_observation(self, obs: Observation, seq: int) -> None:
+        from .wire_can import send
+
+        for fid, data in self.dbc.state_frames(obs, seq):
+            send(self.veh, fid, data)
+
+    def _on_actuator(self, fid: int, data: bytes) -> None:
+        try:
+            if fid == self.dbc.decision.frame_id:
+                d = self.dbc.decision_msg(data)
+                with self._cv:
+                    if d.obs_seq is not None:
+                        self.decisions[d.obs_seq] = d
+                        for old in [k for k in self.decisions if k < d.obs_seq - 256]:
+                            del self.decisions[old]
+                    self._cv.notify_all()
+                return
+            if fid in self._ids:
+                f = self.dbc.forwarded(fid, data, time.perf_counter_ns())
+                with self._cv:
+                    self.forwarded_any += 1
+                    self.outputs.append(f)
+                    self._cv.notify_all()
+        except WireMessageError:
+            with self._cv:
+                self.bad += 1
+
+    def _on_vehicle_bus(self, fid: int, data: bytes) -> None:
+        kind = self._ids.get(fid)
+        if kind is not None:
+            with self._cv:
+                # counted only once the gateway is up: then the gateway saw it too
+                if self.forwarded_any:
+                    self.seen[kind] = self.seen.get(kind, 0) + 1
+                self._cv.notify_all()
+
+    def wait_ready(self, controllers: tuple[str, ...], timeout_s: float) -> None:
+        """Until the gateway forwards (the safety controller's keep-alives) and every
+        controller has sent a command frame since."""
+        ok = self.wait(lambda: self.forwarded_any and all(self.seen.get(c) for c in controllers),
+                       timeout_s)
+        if not ok:
+            raise LockStepError(f"no gateway forwarding and commands of {list(controllers)} "
+                                f"within {timeout_s:g} s")
+
+    def close(self) -> None:
+        for r in self._readers:
+            r.close()
+        self.veh.shutdown()
+        super().close()
 
 
 class WireEpisode(Episode):
@@ -256,7 +352,7 @@ class WireEpisode(Episode):
         link.frames_pub.put(encode_frame_sensors(FrameSensors(
             seq, t, float(world.ego.speed), policy_scalars(world), image)))
         sent = time.perf_counter_ns()
-        link.obs_pub.put(self._observation(obs, seq))
+        link.send_observation(obs, seq)
         if self.mode == "lockstep":
             dm, fwd = self._lockstep(world, seq)
         else:
@@ -358,34 +454,13 @@ class WireEpisode(Episode):
         return Decision(dm.t_s, dm.controller, dm.switched, reason, switch_kind=kind,
                         shadow=dm.shadow, control_action=act)
 
-    def _observation(self, obs: Observation, seq: int) -> bytes:
-        mons = {}
-        for name, a in obs.monitors.items():
-            v = getattr(a, "verdict", a)
-            mons[name] = getattr(v, "name", str(v))
-        msg: dict[str, Any] = {
-            "v": 1,
-            "seq": seq,
-            "session": self.link.session_id,
-            "stamp_ns": time.time_ns(),
-            "t_s": obs.t_s,
-            "speed_mps": float(obs.speed_mps),
-            "features": {k: float(v) for k, v in obs.features.items()},
-            "monitors": mons,
-            "input_ages_ms": {k: float(v) for k, v in obs.input_ages_ms.items()},
-        }
-        if obs.segment is not None:
-            msg["segment"] = int(obs.segment)
-        if obs.segment_remaining_m is not None:
-            msg["segment_remaining_m"] = max(float(obs.segment_remaining_m), 0.0)
-        return json.dumps(msg, separators=(",", ":")).encode()
-
-
 def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | None = None,
           ready_timeout_s: float = 60.0, step_timeout_s: float = 5.0, rate: float = 1.0,
-          models_dir: str | None = None) -> dict[str, Any]:
+          models_dir: str | None = None, can_buses: tuple[str, str] | None = None
+          ) -> dict[str, Any]:
     """Run one episode over the wire; the result row, the per-step decisions and the wire's
-    counters (also written to ``out`` as JSON)."""
+    counters (also written to ``out`` as JSON). ``can_buses`` (vehicle bus, actuator bus):
+    over CAN, with ``connect`` the side channel's endpoint, which the vehicle listens on."""
     from .testbed import models_for
 
     stop = threading.Event()
@@ -396,7 +471,8 @@ def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | No
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
-    link = VehicleLink(connect)
+    link = VehicleLink(connect) if can_buses is None else CanVehicleLink(connect, *can_buses)
+    print(f"rta sim serve: {'zenoh' if can_buses is None else 'can'} on {connect}", flush=True)
     interrupted = False
     try:
         link.wait_ready((PERFORMANT, SAFE), ready_timeout_s)

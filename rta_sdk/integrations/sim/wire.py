@@ -308,13 +308,16 @@ def new_session() -> str:
     return uuid.uuid4().hex[:16]
 
 
-def open_session(connect: str) -> Any:
-    """A zenoh client session on ``connect`` (``tcp/127.0.0.1:PORT``), multicast scouting off."""
+def open_session(endpoint: str, mode: str = "client") -> Any:
+    """A zenoh session on loopback, multicast scouting off: a client of ``endpoint``
+    (``tcp/127.0.0.1:PORT``), or with ``mode="router"`` the router listening there (the
+    CAN deployment's side channel has no bridge to be its router)."""
     zenoh = require("zenoh", "zenoh")
     c = zenoh.Config()  # type: ignore[attr-defined]
-    c.insert_json5("mode", '"client"')
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps([connect]))
+    key = "listen/endpoints" if mode == "router" else "connect/endpoints"
+    c.insert_json5(key, json.dumps([endpoint]))
     return zenoh.open(c)  # type: ignore[attr-defined]
 
 

@@ -29,11 +29,22 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
                    help="free-running: the simulator's speed, x real time (1.0: 10 Hz)")
 
 
+def _can_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--transport", default="zenoh", choices=("zenoh", "can"),
+                   help="the arbiter's path: the Zenoh bridge or the CAN gateway")
+    p.add_argument("--vehicle-bus", default="udp_multicast:239.74.163.10@43120",
+                   help="CAN: the bus of the vehicle's state and the controllers' commands")
+    p.add_argument("--actuator-bus", default="udp_multicast:239.74.163.11@43121",
+                   help="CAN: the bus of the forwarded commands and the gateway's decisions")
+
+
 def add_parser(s: Any) -> None:
     v = s.add_parser("serve", help="the vehicle over the wire: observations and sensors out, "
                      "the forwarded command in (extras sim, zenoh)")
     _episode_args(v)
-    v.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the bridge's endpoint")
+    v.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the bridge's endpoint "
+                   "(CAN: the side channel's, which the vehicle listens on)")
+    _can_args(v)
     v.add_argument("--out", default=None, help="write the result (row, decisions) as JSON")
     v.add_argument("--ready-timeout", type=float, default=60.0,
                    help="seconds to wait for the bridge and both controllers")
@@ -45,6 +56,7 @@ def add_parser(s: Any) -> None:
     c = s.add_parser("controller", help="a controller process: the learned policy or IDM")
     c.add_argument("--kind", required=True, choices=("learned", "idm"))
     c.add_argument("--connect", default="tcp/127.0.0.1:7447")
+    _can_args(c)
     c.add_argument("--models", default=None)
     c.add_argument("--garbage", action="store_true",
                    help="a broken controller: publish malformed commands (fault injection)")
@@ -53,7 +65,7 @@ def add_parser(s: Any) -> None:
     la = s.add_parser("launch", help="bridge, controllers and vehicle as separate processes "
                       "on loopback, for one episode")
     _episode_args(la)
-    la.add_argument("--transport", default="zenoh", choices=("zenoh",))
+    la.add_argument("--transport", default="zenoh", choices=("zenoh", "can"))
     la.add_argument("--workdir", default="out/sim-wire/launch",
                     help="configs, logs, records and the result go here")
     la.add_argument("--timeout", type=float, default=900.0)
@@ -83,8 +95,9 @@ def _serve(args: argparse.Namespace) -> int:
 
     try:
         spec = _spec(args)
+        buses = (args.vehicle_bus, args.actuator_bus) if args.transport == "can" else None
         res = serve(spec, args.connect, args.mode, args.out, args.ready_timeout,
-                    args.step_timeout, args.rate, args.models)
+                    args.step_timeout, args.rate, args.models, buses)
     except (ValueError, RtaError, LockStepError) as exc:
         print(f"rta sim serve: {exc}", file=sys.stderr)
         return 2
@@ -102,7 +115,9 @@ def _controller(args: argparse.Namespace) -> int:
     require("zenoh", "zenoh")
     from .controllers import serve_controller
 
-    return serve_controller(args.kind, args.connect, args.models, args.garbage)
+    buses = (args.vehicle_bus, args.actuator_bus) if args.transport == "can" else None
+    return serve_controller(args.kind, args.connect, args.models, args.garbage,
+                            can_buses=buses)
 
 
 def _launch(args: argparse.Namespace) -> int:

@@ -28,8 +28,6 @@ from typing import IO, Any, Protocol
 
 from rta_sdk import (
     ConfigError,
-    Feature,
-    FeatureKind,
     FeatureSchema,
     MissingExtraError,
     RtaConfig,
@@ -264,20 +262,8 @@ def load_schema(
     if cfg.arbiter.schema != "model-set":
         return None
     try:
-        ms = ModelSet.locate(models_dir or None, model_set)
-        rows = ms.entry("surrogate")["schema"]
-        return FeatureSchema(
-            Feature(
-                str(r["name"]),
-                FeatureKind(r["kind"]),
-                float(r["low"]),
-                float(r["high"]),
-                str(r.get("unit", "")),
-                bool(r.get("integer", False)),
-            )
-            for r in rows
-        )
-    except (RtaError, KeyError, TypeError, ValueError) as exc:
+        return ModelSet.locate(models_dir or None, model_set).feature_schema()
+    except RtaError as exc:
         raise BridgeError(
             f"[arbiter] schema = 'model-set': no feature schema in the surrogate entry of "
             f"model set {model_set!r} ({exc})"
