@@ -44,6 +44,7 @@ tests use ``virtual``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -126,6 +127,18 @@ class CanGateway:
         if gw.decision_message:
             self._decision_msg = _message(db, gw.decision_message, "gateway.decision_message")
         self._reasons = {r: i for i, r in enumerate(Reason)}
+        self._check_commands = gw.check_commands
+        self._cmd_msgs: dict[int, Any] = {}
+        if self._check_commands:
+            for fid in self._cmd:
+                try:
+                    self._cmd_msgs[fid] = (
+                        db.get_message_by_frame_id(fid) if db is not None else None
+                    )
+                except KeyError:
+                    raise RtaError(
+                        f"gateway.check_commands: command frame 0x{fid:X} is not in the DBC"
+                    ) from None
         age_ms = gw.max_command_age_ms if max_command_age_ms is None else max_command_age_ms
         self.max_cmd_age_s = age_ms / 1e3
         self.timestamps = timestamps or gw.timestamps
@@ -173,6 +186,9 @@ class CanGateway:
         t = self.frame_time(msg)
         owner = self._cmd.get(fid)
         if owner is not None:
+            if self._check_commands and not self._command_ok(fid, bytes(msg.data)):
+                self.counts[f"bad-command:{owner}"] += 1
+                return
             self._last_cmd[owner] = max(t, self._last_cmd.get(owner, t))
             if owner != self._in_charge:
                 self.counts[f"suppressed:{owner}"] += 1
@@ -207,6 +223,26 @@ class CanGateway:
         spec = self.decoder.specs.get(self._step_id) if self._step_id is not None else None
         for name, _, _ in spec.signals if spec is not None else ():
             vals[name] = (vals[name][0], t)  # the step message itself arrived at its time
+
+    def _command_ok(self, fid: int, data: bytes) -> bool:
+        m = self._cmd_msgs.get(fid)
+        if m is None:
+            return True
+        if len(data) < m.length:
+            return False
+        try:
+            vals = m.decode(data, decode_choices=False)
+        except Exception:  # undecodable: a garbage frame
+            return False
+        for sig in m.signals:
+            v = vals.get(sig.name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                return False
+            if (sig.minimum is not None and v < sig.minimum) or (
+                sig.maximum is not None and v > sig.maximum
+            ):
+                return False
+        return True
 
     def drain_backlog(self) -> int:
         """Drop (and count) every frame already queued on the input bus."""

@@ -156,6 +156,10 @@ class GatewayConfig:
     # who warms up, the control action (signals: T_S, OBS_SEQ, CONTROLLER, SHADOW, SWITCHED,
     # SWITCH_KIND, REASON, HAS_CAP, SPEED_CAP, DECEL; docs/sim-wire.md)
     decision_message: str = ""
+    # a command frame must decode as its DBC message (its length, finite values within the
+    # signals' minimum and maximum): otherwise it is dropped (bad-command:<controller>), not
+    # forwarded, and does not count as a fresh command of its controller
+    check_commands: bool = False
 
 
 @dataclass(frozen=True, slots=True)

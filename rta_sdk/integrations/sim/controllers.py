@@ -202,7 +202,7 @@ def _open_retrying(connect: str, timeout_s: float = 30.0) -> Any:
 
 def serve_controller(kind: str, connect: str, models_dir: str | None = None,
                      garbage: bool = False, stop: threading.Event | None = None,
-                     can_buses: tuple[str, str] | None = None) -> int:
+                     can_buses: tuple[str, str] | None = None, prefix: str = "") -> int:
     """Run one controller process until SIGTERM/SIGINT (or ``stop``). ``garbage``: a faulty
     controller that publishes malformed commands instead (the fault matrix). ``can_buses``
     (vehicle bus, actuator bus): commands as CAN frames, decisions from the gateway's frames
@@ -217,7 +217,7 @@ def serve_controller(kind: str, connect: str, models_dir: str | None = None,
     prime_pub = fast_publisher(session, PRIME_IDM) if kind == "idm" else None
     readers: list[Any] = []
     if can_buses is None:
-        out = fast_publisher(session, command_key(kind))
+        out = fast_publisher(session, prefix + command_key(kind))  # prefix: via a relay
 
         def send_body(n: int, body: dict[str, Any]) -> None:
             out.put(_garbage(n) if garbage else encode_command(kind, n, sid, body))
@@ -328,7 +328,7 @@ def _garbage_frame(n: int) -> bytes:
         b"\x01\x02",
         struct.pack("<dIb", math.nan, 1, 0) + b"\x00" * 3,
         struct.pack("<dIb", 1e308, 1, 7) + b"\x00" * 3,
-        bytes(16),  # all zeros: an accel of 0 answering step 0, every time
+        struct.pack("<dIb", -math.inf, 1, 0) + b"\x00" * 3,
     )
     return forms[n % len(forms)]
 

@@ -10,7 +10,6 @@ the launcher stop everything the same way.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -20,10 +19,12 @@ import subprocess
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+from .relay import RelayFaults
 from .routes import Route, route_named
 from .testbed import CONFIGS, IMAGE_MONITORS, EpisodeSpec, route_config, testbed_config_mapping
 
@@ -113,12 +114,13 @@ class Fleet:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.killed: set[str] = set()
         self._logs: list[IO[bytes]] = []
         self.env = dict(os.environ)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
 
     def start(self, name: str, argv: Sequence[str]) -> subprocess.Popen[bytes]:
-        log = open(self.workdir / f"{name}.log", "ab")
+        log = open(self.workdir / f"{name}.log", "wb")  # a fresh log per launch
         self._logs.append(log)
         p = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, env=self.env,
                              stdin=subprocess.DEVNULL)
@@ -143,6 +145,19 @@ class Fleet:
             time.sleep(0.05)
         return False
 
+    def kill(self, name: str) -> None:
+        """SIGKILL (a fault): the process gets no chance to clean up."""
+        p = self.procs[name]
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+        self.killed.add(name)
+
+    def send_signal(self, name: str, sig: int) -> None:
+        p = self.procs[name]
+        if p.poll() is None:
+            p.send_signal(sig)
+
     def stop(self, name: str, sig: int = signal.SIGTERM, grace_s: float = 10.0) -> int | None:
         p = self.procs.get(name)
         if p is None:
@@ -159,7 +174,8 @@ class Fleet:
     def close(self) -> dict[str, int | None]:
         codes = {}
         # the vehicle first, the arbiter last (it flushes the records)
-        for name in sorted(self.procs, key=lambda n: (n in ("bridge", "gateway"), n)):
+        arbiters = ("bridge", "gateway")
+        for name in sorted(self.procs, key=lambda n: (n.split("-")[0] in arbiters, n)):
             codes[name] = self.stop(name)
         for f in self._logs:
             f.close()
@@ -243,36 +259,57 @@ def start_controllers(fleet: Fleet, connect: str, garbage: str = "",
 
 
 def start_controller(fleet: Fleet, kind: str, connect: str, garbage: bool = False,
-                     buses: tuple[str, str] | None = None, name: str = "") -> None:
+                     buses: tuple[str, str] | None = None, name: str = "",
+                     prefix: str = "") -> None:
     args = ["sim", "controller", "--kind", kind, "--connect", connect, *transport_args(buses)]
     if garbage:
         args.append("--garbage")
+    if prefix:
+        args += ["--prefix", prefix]
     fleet.start(name or kind, rta(*args))
 
 
+@dataclass(frozen=True, slots=True)
+class FaultPlan:
+    """Network faults of one launch (docs/sim-wire.md): ``actions`` are (seconds after the
+    episode's first step, ``kill`` | ``start`` | ``toggle``, process name), run by the
+    launcher (``kill`` is SIGKILL; ``start`` starts the process again as it was started;
+    ``toggle relay`` switches the relay's faults); ``relay`` puts a fault-injecting relay
+    on the arbiter's inputs; ``garbage`` names a controller that publishes garbage."""
+
+    name: str = "none"
+    actions: tuple[tuple[float, str, str], ...] = ()
+    relay: RelayFaults | None = None
+    garbage: str = ""
+
+
 def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
-           mode: str = "lockstep", rate: float = 1.0, timeout_s: float = 600.0
+           mode: str = "lockstep", rate: float = 1.0, timeout_s: float = 600.0,
+           faults: FaultPlan | None = None, step_timeout_s: float = 5.0, pace: bool = False
            ) -> dict[str, Any]:
-    """One episode over the wire; the vehicle's result (:func:`~.serve.serve`) plus each
-    process's exit code."""
+    """One episode over the wire; the (last) vehicle's result (:func:`~.serve.serve`), each
+    process's exit code (``exit_codes``; a process the plan killed: ``-9``), and when each
+    fault action ran (``fault_times_s``, seconds after the episode's first step)."""
     if transport not in ("zenoh", "can"):
         raise ValueError(f"transport {transport!r}; allowed: ['zenoh', 'can']")
+    plan = faults or FaultPlan()
     wd = Path(workdir)
     wd.mkdir(parents=True, exist_ok=True)
     if isinstance(spec.route, Route):
         rp = wd / "route.json"
         rp.write_text(json.dumps(spec.route.to_dict()), encoding="utf-8")
-        from dataclasses import replace
-
         spec = replace(spec, route=str(rp))
     port = free_port()
     connect = f"tcp/127.0.0.1:{port}"
-    out = wd / "vehicle.json"
     buses = can_buses() if transport == "can" else None
-    stopping = []
+    prefix = "faulty/" if plan.relay is not None and buses is None else ""
+    # with a relay on CAN: the vehicle and the controllers send on a raw bus, the relay
+    # copies it to the gateway's input bus
+    senders = buses
+    if plan.relay is not None and buses is not None:
+        senders = (can_buses()[0], buses[1])
 
     def on_signal(signum: int, frame: Any) -> None:
-        stopping.append(signum)
         raise KeyboardInterrupt
 
     old = {}
@@ -281,29 +318,117 @@ def launch(spec: EpisodeSpec, workdir: str | Path, transport: str = "zenoh",
             old[sig] = signal.signal(sig, on_signal)
         except ValueError:  # not the main thread: the caller handles signals
             break
+    done: list[tuple[float, str, str]] = []
+    vehicles = ["vehicle"]
     try:
         with Fleet(wd) as fleet:
-            vargs = rta("sim", "serve", "--connect", connect, "--mode", mode, "--rate",
-                        str(rate), "--out", str(out), *transport_args(buses), *spec_args(spec))
+            def vehicle_args(n: int) -> list[str]:
+                out = wd / ("vehicle.json" if n == 1 else f"vehicle-{n}.json")
+                a = rta("sim", "serve", "--connect", connect, "--mode", mode, "--rate",
+                        str(rate), "--out", str(out), "--step-timeout", str(step_timeout_s),
+                        *transport_args(senders), *spec_args(spec))
+                wait = [c for c in ("learned", "idm") if c != plan.garbage]
+                return a + (["--prefix", prefix] if prefix else []) + (
+                    ["--pace"] if pace else []) + ["--wait-for", ",".join(wait)]
+
+            def controller(kind: str, name: str = "") -> None:
+                start_controller(fleet, kind, connect, plan.garbage == kind, senders,
+                                 name, prefix)
+
+            arbiter = "bridge" if buses is None else "gateway"
+
+            def start_arbiter() -> None:
+                if buses is None:
+                    start_bridge(fleet, spec, port,
+                                 "observation" if mode == "lockstep" else "bridge")
+                else:
+                    start_gateway(fleet, spec, buses, "frames" if mode == "lockstep" else "host")
+
+            start_arbiter()
+            if plan.relay is not None:
+                start_relay(fleet, plan.relay, connect, prefix, senders, buses)
             if buses is None:
-                start_bridge(fleet, spec, port, "observation" if mode == "lockstep" else "bridge")
-                start_controllers(fleet, connect)
-                vehicle = fleet.start("vehicle", vargs)
+                for kind in ("learned", "idm"):
+                    controller(kind)
+                fleet.start("vehicle", vehicle_args(1))
             else:
-                start_gateway(fleet, spec, buses, "frames" if mode == "lockstep" else "host")
-                vehicle = fleet.start("vehicle", vargs)  # the side channel's router
+                fleet.start("vehicle", vehicle_args(1))  # the side channel's router
                 if not fleet.wait_line("vehicle", "rta sim serve: can on", 60.0):
                     raise RuntimeError(f"the vehicle did not start:\n{fleet.log('vehicle')}")
-                start_controllers(fleet, connect, buses=buses)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                vehicle.wait(timeout_s)  # then stopped like the others
+                for kind in ("learned", "idm"):
+                    controller(kind)
+            if not fleet.wait_line("vehicle", "rta sim serve: episode started", 120.0):
+                raise RuntimeError(f"the episode did not start:\n{fleet.log('vehicle')[-3000:]}")
+            t0 = time.monotonic()
+            pending = sorted(plan.actions)
+            end = t0 + timeout_s
+            restarts: dict[str, int] = {}
+            while time.monotonic() < end:
+                now = time.monotonic() - t0
+                while pending and pending[0][0] <= now:
+                    _, action, target = pending.pop(0)
+                    done.append((round(now, 3), action, target))
+                    if action == "kill":
+                        live = _latest(fleet, target)
+                        fleet.kill(live)
+                    elif action == "toggle":
+                        fleet.send_signal(_latest(fleet, target), signal.SIGUSR1)
+                    elif action == "start":
+                        n = restarts[target] = restarts.get(target, 1) + 1
+                        name = f"{target}-{n}"
+                        if target in ("learned", "idm"):
+                            controller(target, name)
+                        elif target == arbiter:
+                            lock = mode == "lockstep"
+                            if buses is None:
+                                start_bridge(fleet, spec, port,
+                                             "observation" if lock else "bridge", name)
+                            else:
+                                start_gateway(fleet, spec, buses, "frames" if lock else "host",
+                                              name)
+                        elif target == "vehicle":
+                            vehicles.append(name)
+                            fleet.start(name, vehicle_args(n))
+                        else:
+                            raise ValueError(f"cannot start {target!r}")
+                    else:
+                        raise ValueError(f"fault action {action!r}; allowed: kill start toggle")
+                last = fleet.procs[vehicles[-1]]
+                if not pending and last.poll() is not None:
+                    break
+                time.sleep(0.02)
             codes = fleet.close()
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+    n = len(vehicles)
+    out = wd / ("vehicle.json" if n == 1 else f"vehicle-{n}.json")
     if not out.exists():
         raise RuntimeError(f"the vehicle wrote no result (exit codes {codes}):\n"
-                           f"{(wd / 'vehicle.log').read_text(errors='replace')[-3000:]}")
+                           f"{fleet.log(vehicles[-1])[-3000:]}")
     result: dict[str, Any] = json.loads(out.read_text(encoding="utf-8"))
     result["exit_codes"] = codes
+    result["fault_times_s"] = done
+    result["killed"] = sorted(fleet.killed)
     return result
+
+
+def _latest(fleet: Fleet, target: str) -> str:
+    """The running instance of ``target`` (the last one started)."""
+    names = [n for n in fleet.procs if n == target or n.startswith(target + "-")]
+    if not names:
+        raise ValueError(f"no process {target!r} to act on")
+    return names[-1]
+
+
+def start_relay(fleet: Fleet, f: RelayFaults, connect: str, prefix: str,
+                senders: tuple[str, str] | None, buses: tuple[str, str] | None) -> None:
+    args = ["sim", "relay", "--delay-ms", str(f.delay_ms), "--jitter-ms", str(f.jitter_ms),
+            "--drop", str(f.drop), "--duplicate", str(f.duplicate), "--seed", str(f.seed)]
+    if buses is None:
+        args += ["--connect", connect, "--prefix", prefix]
+    elif senders is not None:
+        args += ["--from-bus", senders[0], "--to-bus", buses[0]]
+    fleet.start("relay", rta(*args))
+    if not fleet.wait_line("relay", "rta sim relay:", 60.0):
+        raise RuntimeError(f"the relay did not start:\n{fleet.log('relay')[-2000:]}")

@@ -78,7 +78,9 @@ class WireStats:
     stale_steps: int = 0  # the newest command did not answer this step's observation
     fallback_steps: int = 0  # the bridge's fallback, or no usable command: braking
     bad_messages: int = 0
-    latency_ms: list[float] = field(default_factory=list)  # observation sent -> command in hand
+    latency_ms: list[float] = field(default_factory=list)  # sample ready -> command in hand
+    times_s: list[float] = field(default_factory=list)  # per step: wall time since the first
+    fresh: list[bool] = field(default_factory=list)  # per step: its own command applied
     controllers: list[str] = field(default_factory=list)  # per step: in charge ('' unknown)
     reasons: list[str] = field(default_factory=list)
 
@@ -103,10 +105,11 @@ class VehicleLink:
     """The vehicle's Zenoh session: publishers for its observation and sensors, the
     bridge's outputs and decisions and the safety controller's priming commands in."""
 
-    def __init__(self, connect: str, mode: str = "client") -> None:
+    def __init__(self, connect: str, mode: str = "client", prefix: str = "") -> None:
         self.session = open_session(connect, mode)
         s = self.session
-        self.obs_pub = fast_publisher(s, OBSERVATION)
+        # prefix: the observation goes through a fault-injecting relay (rta sim relay)
+        self.obs_pub = fast_publisher(s, prefix + OBSERVATION)
         self.frames_pub = fast_publisher(s, SENSORS_LEARNED)
         self.idm_pub = fast_publisher(s, SENSORS_IDM)
         self._cv = threading.Condition()
@@ -184,12 +187,25 @@ class VehicleLink:
             return None
         return None
 
+    def side_channel_up(self, controllers: tuple[str, ...]) -> bool:
+        """Do the controllers' side-channel sessions (their liveliness tokens) reach us?"""
+        try:
+            alive = {str(r.ok.key_expr).split("/")[-2]
+                     for r in self.session.liveliness().get("rta/sim/controller/*/alive",
+                                                            timeout=1.0)
+                     if getattr(r, "ok", None) is not None}
+        except Exception:  # the session is still connecting
+            return False
+        return all(c in alive for c in controllers)
+
     def wait_ready(self, controllers: tuple[str, ...], timeout_s: float) -> None:
-        """Until the bridge answers and has a command of every controller."""
+        """Until the bridge answers and has a command of every controller, and their side
+        channel (frames, perception) reaches them."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             st = self.bridge_status()
-            if st is not None and all(c in st.get("command_age_ms", {}) for c in controllers):
+            if (st is not None and all(c in st.get("command_age_ms", {}) for c in controllers)
+                    and self.side_channel_up(controllers)):
                 return
             time.sleep(0.1)
         raise LockStepError(
@@ -285,8 +301,14 @@ class CanVehicleLink(VehicleLink):
     def wait_ready(self, controllers: tuple[str, ...], timeout_s: float) -> None:
         """Until the gateway forwards (the safety controller's keep-alives) and every
         controller has sent a command frame since."""
+        end = time.monotonic() + timeout_s
         ok = self.wait(lambda: self.forwarded_any and all(self.seen.get(c) for c in controllers),
                        timeout_s)
+        while ok and not self.side_channel_up(controllers):
+            if time.monotonic() > end:
+                ok = False
+                break
+            time.sleep(0.1)
         if not ok:
             raise LockStepError(f"no gateway forwarding and commands of {list(controllers)} "
                                 f"within {timeout_s:g} s")
@@ -303,7 +325,8 @@ class WireEpisode(Episode):
 
     def __init__(self, spec: EpisodeSpec, link: VehicleLink, models: SimModels | None = None,
                  mode: str = "lockstep", step_timeout_s: float = 5.0, rate: float = 1.0,
-                 max_stale_steps: int = 2, stop: threading.Event | None = None) -> None:
+                 max_stale_steps: int = 2, stop: threading.Event | None = None,
+                 pace: bool = False) -> None:
         if mode not in ("lockstep", "free"):
             raise ValueError(f"mode {mode!r}; allowed: ['lockstep', 'free']")
         super().__init__(spec, models)
@@ -312,9 +335,11 @@ class WireEpisode(Episode):
         self.step_timeout_s = step_timeout_s
         self.period_s = 0.1 / rate
         self.max_stale_steps = max_stale_steps
+        self.pace = pace  # lock-step at the real rate too (fault runs: wall ~ sim time)
         self.stats = WireStats()
         self.stop = stop or threading.Event()
         self._seq = 0
+        self._t0 = 0
         self._prime_seq = PRIME_SEQ_BASE
         self._next_step = 0.0
         self._fwd = 0
@@ -335,10 +360,10 @@ class WireEpisode(Episode):
         link.frames_pub.put(encode_frame_sensors(FrameSensors(
             seq, -0.1, float(world.ego.speed), policy_scalars(world), image, prime=True)))
         link.idm_pub.put(encode_sensing(seq, self.safety.sense(world), prime=True))
-        cmd = link.wait(lambda: link.primes.pop(seq, None), self.step_timeout_s)
+        wait_s = max(self.step_timeout_s, 10.0)  # before t = 0: no deadline of a step yet
+        cmd = link.wait(lambda: link.primes.pop(seq, None), wait_s)
         if cmd is None:
-            raise LockStepError(f"no priming command from {SAFE} within "
-                                f"{self.step_timeout_s:g} s")
+            raise LockStepError(f"no priming command from {SAFE} within {wait_s:g} s")
         return cmd  # type: ignore[no-any-return]
 
     # -- each step ------------------------------------------------------------------------
@@ -349,17 +374,27 @@ class WireEpisode(Episode):
         link = self.link
         self._seq += 1
         seq = self._seq
+        sent = time.perf_counter_ns()  # the sample is taken, its monitors have run
+        if seq == 1:
+            self._t0 = sent
+            print("rta sim serve: episode started", flush=True)
         link.frames_pub.put(encode_frame_sensors(FrameSensors(
             seq, t, float(world.ego.speed), policy_scalars(world), image)))
-        sent = time.perf_counter_ns()
         link.send_observation(obs, seq)
         if self.mode == "lockstep":
             dm, fwd = self._lockstep(world, seq)
+            if self.pace:
+                self._next_step = (self._next_step or time.monotonic()) + self.period_s
+                time.sleep(max(0.0, self._next_step - time.monotonic()))
         else:
             dm, fwd = self._free(world, seq)
+        stale0, fb0 = self.stats.stale_steps, self.stats.fallback_steps
         cmd = self._command(world, fwd, seq)
+        self.stats.fresh.append(self.stats.stale_steps == stale0 and self.stats.fallback_steps
+                                == fb0)
+        self.stats.times_s.append((sent - self._t0) / 1e9)
         if fwd is not None and fwd.cmd_obs_seq == seq and fwd.command is not None:
-            self.stats.latency_ms.append((fwd.rx_ns - sent) / 1e6)
+            self.stats.latency_ms.append((max(fwd.rx_ns, sent) - sent) / 1e6)
             if fwd.cold:
                 res.cold_handovers += 1
         d = self._decision(dm, fwd, obs.t_s)
@@ -456,14 +491,15 @@ class WireEpisode(Episode):
 
 def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | None = None,
           ready_timeout_s: float = 60.0, step_timeout_s: float = 5.0, rate: float = 1.0,
-          models_dir: str | None = None, can_buses: tuple[str, str] | None = None
-          ) -> dict[str, Any]:
+          models_dir: str | None = None, can_buses: tuple[str, str] | None = None,
+          prefix: str = "", stop: threading.Event | None = None, pace: bool = False,
+          wait_for: tuple[str, ...] = (PERFORMANT, SAFE)) -> dict[str, Any]:
     """Run one episode over the wire; the result row, the per-step decisions and the wire's
     counters (also written to ``out`` as JSON). ``can_buses`` (vehicle bus, actuator bus):
     over CAN, with ``connect`` the side channel's endpoint, which the vehicle listens on."""
     from .testbed import models_for
 
-    stop = threading.Event()
+    stop = stop or threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()
@@ -471,13 +507,14 @@ def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | No
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
-    link = VehicleLink(connect) if can_buses is None else CanVehicleLink(connect, *can_buses)
+    link = (VehicleLink(connect, prefix=prefix) if can_buses is None
+            else CanVehicleLink(connect, *can_buses))
     print(f"rta sim serve: {'zenoh' if can_buses is None else 'can'} on {connect}", flush=True)
     interrupted = False
     try:
-        link.wait_ready((PERFORMANT, SAFE), ready_timeout_s)
+        link.wait_ready(wait_for, ready_timeout_s)
         ep = WireEpisode(spec, link, models_for(models_dir), mode=mode,
-                         step_timeout_s=step_timeout_s, rate=rate, stop=stop)
+                         step_timeout_s=step_timeout_s, rate=rate, stop=stop, pace=pace)
         try:
             row = ep.run().row()
         except KeyboardInterrupt:
@@ -495,6 +532,8 @@ def serve(spec: EpisodeSpec, connect: str, mode: str = "lockstep", out: str | No
         "latency_ms": [round(x, 4) for x in stats.latency_ms],
         "controllers": stats.controllers,
         "reasons": stats.reasons,
+        "times_s": [round(x, 4) for x in stats.times_s],
+        "fresh": stats.fresh,
     }
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

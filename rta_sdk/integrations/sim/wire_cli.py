@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from typing import Any
 
 CONFIG_NAMES = ("learned", "idm", "SA", "GS", "DS", "SA-nonmyopic", "GS-nonmyopic")
@@ -27,6 +29,8 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
                    "steps at its real rate")
     p.add_argument("--rate", type=float, default=1.0,
                    help="free-running: the simulator's speed, x real time (1.0: 10 Hz)")
+    p.add_argument("--pace", action="store_true",
+                   help="lock-step: also keep to the real rate (--rate)")
 
 
 def _can_args(p: argparse.ArgumentParser) -> None:
@@ -36,6 +40,8 @@ def _can_args(p: argparse.ArgumentParser) -> None:
                    help="CAN: the bus of the vehicle's state and the controllers' commands")
     p.add_argument("--actuator-bus", default="udp_multicast:239.74.163.11@43121",
                    help="CAN: the bus of the forwarded commands and the gateway's decisions")
+    p.add_argument("--prefix", default="", help="Zenoh: publish the arbiter's inputs under "
+                   "this prefix (through rta sim relay)")
 
 
 def add_parser(s: Any) -> None:
@@ -51,6 +57,8 @@ def add_parser(s: Any) -> None:
     v.add_argument("--step-timeout", type=float, default=5.0,
                    help="lock-step: seconds to wait for a step's command")
     v.add_argument("--models", default=None)
+    v.add_argument("--wait-for", default="learned,idm",
+                   help="start once the arbiter has commands of these controllers")
     v.set_defaults(func=_serve)
 
     c = s.add_parser("controller", help="a controller process: the learned policy or IDM")
@@ -61,6 +69,19 @@ def add_parser(s: Any) -> None:
     c.add_argument("--garbage", action="store_true",
                    help="a broken controller: publish malformed commands (fault injection)")
     c.set_defaults(func=_controller)
+
+    r = s.add_parser("relay", help="a fault-injecting relay for the arbiter's inputs "
+                     "(SIGUSR1 toggles the faults)")
+    r.add_argument("--connect", default="tcp/127.0.0.1:7447", help="Zenoh: the router")
+    r.add_argument("--prefix", default="faulty/", help="Zenoh: relay <prefix>** to **")
+    r.add_argument("--from-bus", default="", help="CAN: relay this bus ...")
+    r.add_argument("--to-bus", default="", help="CAN: ... to this one")
+    r.add_argument("--delay-ms", type=float, default=0.0)
+    r.add_argument("--jitter-ms", type=float, default=0.0)
+    r.add_argument("--drop", type=float, default=0.0, help="probability [0, 1]")
+    r.add_argument("--duplicate", type=float, default=0.0, help="probability [0, 1]")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=_relay)
 
     la = s.add_parser("launch", help="bridge, controllers and vehicle as separate processes "
                       "on loopback, for one episode")
@@ -85,7 +106,20 @@ def _spec(args: argparse.Namespace) -> Any:
                        monitors=mons)
 
 
+def _early_stop() -> threading.Event:
+    """SIGTERM/SIGINT from the very start (a launcher may stop a process still importing)."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    return stop
+
+
 def _serve(args: argparse.Namespace) -> int:
+    stop = _early_stop()
     from rta_sdk import RtaError
     from rta_sdk.errors import require
 
@@ -97,7 +131,8 @@ def _serve(args: argparse.Namespace) -> int:
         spec = _spec(args)
         buses = (args.vehicle_bus, args.actuator_bus) if args.transport == "can" else None
         res = serve(spec, args.connect, args.mode, args.out, args.ready_timeout,
-                    args.step_timeout, args.rate, args.models, buses)
+                    args.step_timeout, args.rate, args.models, buses, args.prefix, stop,
+                    args.pace, tuple(c for c in args.wait_for.split(",") if c))
     except (ValueError, RtaError, LockStepError) as exc:
         print(f"rta sim serve: {exc}", file=sys.stderr)
         return 2
@@ -109,6 +144,7 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _controller(args: argparse.Namespace) -> int:
+    stop = _early_stop()
     from rta_sdk.errors import require
 
     require("highway_env", "sim")
@@ -116,8 +152,23 @@ def _controller(args: argparse.Namespace) -> int:
     from .controllers import serve_controller
 
     buses = (args.vehicle_bus, args.actuator_bus) if args.transport == "can" else None
-    return serve_controller(args.kind, args.connect, args.models, args.garbage,
-                            can_buses=buses)
+    return serve_controller(args.kind, args.connect, args.models, args.garbage, stop=stop,
+                            can_buses=buses, prefix=args.prefix)
+
+
+def _relay(args: argparse.Namespace) -> int:
+    from .relay import RelayFaults, serve_relay
+
+    try:
+        faults = RelayFaults(args.delay_ms, args.jitter_ms, args.drop, args.duplicate, args.seed)
+    except ValueError as exc:
+        print(f"rta sim relay: {exc}", file=sys.stderr)
+        return 2
+    if bool(args.from_bus) != bool(args.to_bus):
+        print("rta sim relay: give both --from-bus and --to-bus (CAN), or neither (Zenoh)",
+              file=sys.stderr)
+        return 2
+    return serve_relay(faults, args.connect, args.prefix, args.from_bus, args.to_bus)
 
 
 def _launch(args: argparse.Namespace) -> int:
