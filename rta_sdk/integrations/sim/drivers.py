@@ -134,6 +134,12 @@ EXPERT = DriverParams(
 )
 
 
+# what RuleDriver._configure sets on the ego (highway-env reads them from the vehicle)
+_IDM_KEYS = ("COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "TIME_WANTED", "DISTANCE_WANTED", "DELTA",
+             "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED",
+             "target_speed")
+
+
 class RuleDriver:
     """IDM + MOBIL with curve speed and junction yielding, on the world's kinematics."""
 
@@ -180,10 +186,31 @@ class RuleDriver:
             world.ego.target_lane_index = world.ego.lane_index
         return cmd
 
-    def sense(self, world: SegmentWorld) -> Sensing:
+    def sense(self, world: SegmentWorld, keep: bool = True) -> Sensing:
         """The vehicle's half: the world queries (highway-env's IDM car following and MOBIL
         on the ego, the junction conflict search). Sets the IDM parameters on the ego, which
-        highway-env's models read from the vehicle they act for; changes nothing else."""
+        highway-env's models read from the vehicle they act for, and changes nothing else;
+        with ``keep=False`` not even those (they are put back: sensing for a controller that
+        may not be the one in charge; :meth:`adopt` then sets them if it is)."""
+        ego = world.ego
+        if keep:
+            return self._sense(world)
+        d = ego.__dict__
+        saved = {k: d[k] for k in _IDM_KEYS if k in d}
+        try:
+            return self._sense(world)
+        finally:
+            for k in _IDM_KEYS:
+                if k in saved:
+                    d[k] = saved[k]
+                else:
+                    d.pop(k, None)
+
+    def adopt(self, world: SegmentWorld, s: Sensing) -> None:
+        """The ego's IDM parameters as :meth:`sense` leaves them, for sensing ``s``."""
+        self._configure(world.ego, s.desired_speed_mps)
+
+    def _sense(self, world: SegmentWorld) -> Sensing:
         m = he()
         ego, road, p = world.ego, world.road, self.params
         v0 = self.desired_speed(world)

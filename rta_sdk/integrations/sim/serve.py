@@ -38,7 +38,7 @@ import numpy as np
 
 from rta_sdk import ControlAction, Decision, Observation, Reason, SwitchKind
 
-from .drivers import Command
+from .drivers import Command, Sensing
 from .policy import policy_scalars
 from .scenarios import SegmentWorld
 from .testbed import PERFORMANT, SAFE, Episode, EpisodeResult, EpisodeSpec, SimModels
@@ -380,14 +380,18 @@ class WireEpisode(Episode):
             print("rta sim serve: episode started", flush=True)
         link.frames_pub.put(encode_frame_sensors(FrameSensors(
             seq, t, float(world.ego.speed), policy_scalars(world), image)))
+        # the safety controller's perception, every step and before the decision (one hop
+        # less than waiting for it); side-effect free until the decision puts IDM in charge
+        sensing = self.safety.sense(world, keep=False)
+        link.idm_pub.put(encode_sensing(seq, sensing))
         link.send_observation(obs, seq)
         if self.mode == "lockstep":
-            dm, fwd = self._lockstep(world, seq)
+            dm, fwd = self._lockstep(world, seq, sensing)
             if self.pace:
                 self._next_step = (self._next_step or time.monotonic()) + self.period_s
                 time.sleep(max(0.0, self._next_step - time.monotonic()))
         else:
-            dm, fwd = self._free(world, seq)
+            dm, fwd = self._free(world, seq, sensing)
         stale0, fb0 = self.stats.stale_steps, self.stats.fallback_steps
         cmd = self._command(world, fwd, seq)
         self.stats.fresh.append(self.stats.stale_steps == stale0 and self.stats.fallback_steps
@@ -405,13 +409,13 @@ class WireEpisode(Episode):
             world.ego.target_lane_index = world.ego.lane_index
         return d, cmd
 
-    def _lockstep(self, world: SegmentWorld, seq: int) -> tuple[DecisionMsg | None,
-                                                                 Forwarded | None]:
+    def _lockstep(self, world: SegmentWorld, seq: int, sensing: Sensing
+                  ) -> tuple[DecisionMsg | None, Forwarded | None]:
         link = self.link
         dm = link.wait(lambda: link.decisions.get(seq), self.step_timeout_s)
         if dm is not None and dm.controller == SAFE:
-            # the safety controller's sensors run while it drives (as in the in-process loop)
-            link.idm_pub.put(encode_sensing(seq, self.safety.sense(world)))
+            # IDM drives: its parameters on the ego, as the in-process loop leaves them
+            self.safety.adopt(world, sensing)
         ctl = None if dm is None else dm.controller
 
         def answered() -> Forwarded | None:
@@ -427,14 +431,12 @@ class WireEpisode(Episode):
                 fwd = link.outputs[-1] if link.outputs else None
         return dm, fwd
 
-    def _free(self, world: SegmentWorld, seq: int) -> tuple[DecisionMsg | None,
-                                                            Forwarded | None]:
+    def _free(self, world: SegmentWorld, seq: int, sensing: Sensing
+              ) -> tuple[DecisionMsg | None, Forwarded | None]:
         link = self.link
         now = time.monotonic()
         if self._next_step == 0.0:
             self._next_step = now
-        # the safety controller's sensors every step: nobody waits for the decision here
-        link.idm_pub.put(encode_sensing(seq, self.safety.sense(world)))
         self._next_step += self.period_s
         left = self._next_step - time.monotonic()
         if left > 0:
@@ -450,6 +452,8 @@ class WireEpisode(Episode):
                 if f.command is not None or f.controller is None:
                     fwd = f
                     break
+        if dm is not None and dm.controller == SAFE:
+            self.safety.adopt(world, sensing)
         return dm, fwd
 
     def _command(self, world: SegmentWorld, fwd: Forwarded | None, seq: int) -> Command:
