@@ -378,13 +378,15 @@ class WireEpisode(Episode):
         if seq == 1:
             self._t0 = sent
             print("rta sim serve: episode started", flush=True)
+        # the observation first: the arbiter decides while the controllers' sensors travel
+        link.send_observation(obs, seq)
         link.frames_pub.put(encode_frame_sensors(FrameSensors(
             seq, t, float(world.ego.speed), policy_scalars(world), image)))
-        # the safety controller's perception, every step and before the decision (one hop
-        # less than waiting for it); side-effect free until the decision puts IDM in charge
+        # the safety controller's perception, every step, before the decision comes (one
+        # hop less than waiting for it); side-effect free until the decision puts IDM in
+        # charge
         sensing = self.safety.sense(world, keep=False)
         link.idm_pub.put(encode_sensing(seq, sensing))
-        link.send_observation(obs, seq)
         if self.mode == "lockstep":
             dm, fwd = self._lockstep(world, seq, sensing)
             if self.pace:
