@@ -84,8 +84,9 @@ def outcome(r: dict[str, Any], fault: str, end_s: float) -> dict[str, Any]:
     if fault == "kill-learned":
         kill = next(x for x in r["fault_times_s"] if x[1] == "kill")[0]
         k0 = next((i for i, x in enumerate(t) if x >= kill), len(t))
-        last = max((i for i in range(k0) if ctl[i] == "learned" and fresh[i]), default=None)
         first = next((i for i in range(k0, len(t)) if ctl[i] == "idm"), None)
+        last = None if first is None else max(
+            (i for i in range(first) if ctl[i] == "learned" and fresh[i]), default=None)
         if last is not None and first is not None:
             out["switch_delay_ms"] = round((first - last) * DT_S * 1000)
     if end_s:

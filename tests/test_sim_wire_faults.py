@@ -46,8 +46,9 @@ def kill_learned(tmp_path: Path, transport: str) -> None:
     kill = r["fault_times_s"][0][0]
     k0 = next(i for i, x in enumerate(t) if x >= kill)
     assert all(c == "learned" for c in ctl[:k0])  # it drove until it was killed
-    last = max(i for i in range(k0) if fresh[i])
     first_idm = next(i for i in range(k0, len(ctl)) if ctl[i] == "idm")
+    # its last command (the kill may land just after the step it answered)
+    last = max(i for i in range(first_idm) if fresh[i] and ctl[i] == "learned")
     # in simulation time: the safety controller drives at most the maximum command age plus
     # one period after the killed controller's last command
     assert (first_idm - last) * PERIOD_MS <= COMMAND_MAX_AGE_MS + PERIOD_MS

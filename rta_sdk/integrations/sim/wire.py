@@ -47,7 +47,7 @@ STATUS = "rta/bridge/status"
 COMMAND_PREFIX = "rta/controller"
 CONTROLLER_ALIVE = "rta/sim/controller/{id}/alive"
 MAGIC = b"RTAS"
-MAX_FRAME_BYTES = 1 << 22  # 4 MiB: the testbed's frames are 64 x 128 x 3 = 24 KiB
+MAX_FRAME_BYTES = 1 << 22  # 4 MiB: the testbed's frames are 64 x 64 x 3 = 12 KiB
 PRIME_SEQ_BASE = 1 << 40  # priming messages' seq: far from the episode's steps
 
 
