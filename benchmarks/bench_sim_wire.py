@@ -39,7 +39,7 @@ from rta_sdk.integrations.sim.testbed import Episode, EpisodeSpec, models_for
 
 ROUTE = Route("merge1", (SegmentSpec("merge", density=6),
                          SegmentSpec("highway", density=8, lanes=2, length_m=200.0)))
-SPEC = EpisodeSpec(config="DS", fault="intermittent", seed=2, route=ROUTE)
+SPEC = EpisodeSpec(config="DS", fault="blur", seed=2, route=ROUTE)
 
 RELAY = r"""
 import json, sys, zenoh

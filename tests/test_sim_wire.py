@@ -36,7 +36,7 @@ from rta_sdk.integrations.sim.wire import (
 
 ROOT = Path(__file__).resolve().parents[1]
 # a merge and a short highway: the DS arbiter switches forward on the fault and back once
-# it is over (seed 2), so the handover's warm-up and control action travel too
+# it is over (seed 2, blur), so the handover's warm-up and control action travel too
 MERGE = Route("merge1", (SegmentSpec("merge", density=6),
                          SegmentSpec("highway", density=8, lanes=2, length_m=200.0)))
 NOT_COMPARED = {"wall_s", "steps_per_s", "planner_decisions", "planner_ms_mean",
@@ -65,7 +65,7 @@ def alive(pid: int) -> bool:
 
 
 def test_lockstep_over_zenoh_equals_the_in_process_loop(tmp_path: Path) -> None:
-    spec = EpisodeSpec(config="DS", fault="intermittent", seed=2, route=MERGE)
+    spec = EpisodeSpec(config="DS", fault="blur", seed=2, route=MERGE)
     row, steps = in_process(spec)
     assert row["forward_switches"] >= 1 and row["reverse_switches"] >= 1  # a real test
     res = launch(spec, tmp_path, transport="zenoh", mode="lockstep", timeout_s=300)
@@ -88,7 +88,7 @@ def test_lockstep_over_zenoh_equals_the_in_process_loop(tmp_path: Path) -> None:
 def test_lockstep_over_can_equals_the_in_process_loop(tmp_path: Path) -> None:
     pytest.importorskip("can")
     pytest.importorskip("msgpack")  # python-can's udp_multicast
-    spec = EpisodeSpec(config="DS", fault="intermittent", seed=2, route=MERGE)
+    spec = EpisodeSpec(config="DS", fault="blur", seed=2, route=MERGE)
     row, steps = in_process(spec)
     res = launch(spec, tmp_path, transport="can", mode="lockstep", timeout_s=300)
     assert res["exit_codes"] == {"gateway": 0, "learned": 0, "idm": 0, "vehicle": 0}

@@ -52,7 +52,11 @@ def kill_learned(tmp_path: Path, transport: str) -> None:
     # in simulation time: the safety controller drives at most the maximum command age plus
     # one period after the killed controller's last command
     assert (first_idm - last) * PERIOD_MS <= COMMAND_MAX_AGE_MS + PERIOD_MS
-    assert all(c == "idm" for c in ctl[first_idm:])  # no flapping back to a dead controller
+    restart = r["fault_times_s"][1][0]
+    k1 = next(i for i, x in enumerate(t) if x >= restart)
+    assert all(c == "idm" for c in ctl[first_idm:k1])  # never back to the dead controller
+    # restarted, its commands are fresh again: the arbiter may hand back (with the shipped
+    # models DS does, after the shadow warm-up); from then on it drives on fresh commands
     assert r["row"]["completed"] and not r["row"]["collision"]
     assert r["wire"]["fallback_steps"] == 0  # the old command bridged the gap, then IDM
     assert recovered(r, r["fault_times_s"][1][0])
