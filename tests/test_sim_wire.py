@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from rta_sdk.integrations.sim.launch import launch
 from rta_sdk.integrations.sim.routes import Route, SegmentSpec
-from rta_sdk.integrations.sim.testbed import Episode, EpisodeSpec, models_for
+from rta_sdk.integrations.sim.testbed import EpisodeSpec
 from rta_sdk.integrations.sim.wire import (
     WireMessageError,
     decode_decision,
@@ -43,12 +43,31 @@ NOT_COMPARED = {"wall_s", "steps_per_s", "planner_decisions", "planner_ms_mean",
                 "planner_ms_p99", "planner_iterations_mean"}
 
 
+IN_PROCESS = """
+import json, sys
+from rta_sdk.integrations.sim.routes import Route
+from rta_sdk.integrations.sim.testbed import Episode, EpisodeSpec, models_for
+a = json.loads(sys.argv[1])
+spec = EpisodeSpec(config=a["config"], fault=a["fault"], seed=a["seed"],
+                   route=Route.from_mapping(a["route"]))
+steps = []
+row = Episode(spec, models_for(None)).run(
+    on_step=lambda f: steps.append((f.decision.controller, f.decision.reason.value))).row()
+print(json.dumps({"row": row, "steps": steps}))
+"""
+
+
 def in_process(spec: EpisodeSpec) -> tuple[dict, list[tuple[str, str]]]:
-    steps: list[tuple[str, str]] = []
-    ep = Episode(spec, models_for(None))
-    row = ep.run(on_step=lambda f: steps.append((f.decision.controller,
-                                                 f.decision.reason.value))).row()
-    return row, steps
+    """The in-process loop's row and decisions, in a fresh process: a process that ran
+    other episodes before can give another row for the same arguments (seen in the full
+    test run: 294 steps instead of 295; reported with issue 16)."""
+    assert isinstance(spec.route, Route)
+    arg = json.dumps({"config": spec.config, "fault": spec.fault, "seed": spec.seed,
+                      "route": spec.route.to_dict()})
+    out = subprocess.run([sys.executable, "-c", IN_PROCESS, arg], capture_output=True,
+                         text=True, timeout=600, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    return res["row"], [tuple(x) for x in res["steps"]]
 
 
 def alive(pid: int) -> bool:
