@@ -26,7 +26,16 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Protocol
 
-from rta_sdk import MissingExtraError, RtaConfig, RtaError, load_config
+from rta_sdk import (
+    ConfigError,
+    FeatureSchema,
+    MissingExtraError,
+    RtaConfig,
+    RtaError,
+    load_config,
+)
+from rta_sdk.artifacts import ModelSet
+from rta_sdk.config import config_from_mapping, read_toml
 from rta_sdk.records import RecordWriter
 
 from .codec import JsonWire, WireFormat
@@ -228,10 +237,37 @@ def _plugin(name: str) -> Callable[..., Any]:
 
 
 def load_arbiter_config(cfg: BridgeConfig) -> RtaConfig:
+    """The arbiter config of ``[arbiter] config``, validated against the bridge's schema."""
     if not cfg.arbiter.config:
-        return load_config()
+        return load_config(None, load_schema(cfg, ""))
     p = Path(cfg.arbiter.config)
-    return load_config(p if p.is_absolute() else Path(cfg.base_dir) / p)
+    p = p if p.is_absolute() else Path(cfg.base_dir) / p
+    if cfg.arbiter.schema != "model-set":
+        return load_config(p)
+    data = read_toml(p)
+    sur = data.get("surrogate", {})
+    sur = sur if isinstance(sur, dict) else {}
+    model_set = sur.get("model_set", "")
+    models_dir = sur.get("models_dir", "")
+    if not isinstance(model_set, str) or not isinstance(models_dir, str):
+        raise ConfigError([f"{p}: surrogate.model_set and surrogate.models_dir: strings"])
+    return config_from_mapping(data, load_schema(cfg, model_set, models_dir))
+
+
+def load_schema(
+    cfg: BridgeConfig, model_set: str, models_dir: str = ""
+) -> FeatureSchema | None:
+    """The arbiter's feature schema: None (the default) or, with ``[arbiter] schema =
+    "model-set"``, the one in the manifest of the arbiter config's ``surrogate.model_set``."""
+    if cfg.arbiter.schema != "model-set":
+        return None
+    try:
+        return ModelSet.locate(models_dir or None, model_set).feature_schema()
+    except RtaError as exc:
+        raise BridgeError(
+            f"[arbiter] schema = 'model-set': no feature schema in the surrogate entry of "
+            f"model set {model_set!r} ({exc})"
+        ) from exc
 
 
 class Bridge:
@@ -247,6 +283,8 @@ class Bridge:
                 f"controller ids {bad} cannot be key chunks: use 1-64 of A-Z a-z 0-9 _ -"
             )
         self.controllers = [c.id for c in self._base_cfg.controllers]
+        sur = self._base_cfg.surrogate
+        self.schema = load_schema(cfg, sur.model_set, sur.models_dir)
         self.transport = make_transport(cfg, self.controllers)
         self.stop = threading.Event()
         self._wake = threading.Event()
@@ -288,8 +326,25 @@ class Bridge:
                 raise BridgeError(f"{p}: cannot open the records file ({exc})") from exc
         self._sink = _Publish(rec_pub, self._file)
         self._records = RecordWriter(self._sink)  # type: ignore[arg-type]
+        decisions = None
+        if k.decisions:
+            dec_pub = s.declare_publisher(
+                k.decisions,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+            self._entities.append(dec_pub)
+            decisions = dec_pub.put
         core = BridgeCore(
-            self.cfg, self._base_cfg, output, records=self._records, wire=self.transport.wire
+            self.cfg,
+            self._base_cfg,
+            output,
+            records=self._records,
+            wire=self.transport.wire,
+            schema=self.schema,
+            decisions=decisions,
         )
         core.wake = self._wake.set
         self.core = core
