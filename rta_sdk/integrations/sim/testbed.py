@@ -237,6 +237,33 @@ def route_config(route: Route) -> list[RouteSegment]:
     return out
 
 
+HOST_BUDGET_BELOW_MS = 60_000.0  # planning.budget_ms below this: the search is on host time
+
+
+class _TimedPlanner:
+    """The planner as the arbiter sees it, with the host time of its ``think`` calls summed
+    per decision (``reset`` starts one): the planner's cost in the loop, whichever clock the
+    search itself runs on."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.decision_ms = 0.0
+
+    def reset(self, root: Any, candidates: Any) -> None:
+        self.decision_ms = 0.0
+        self.inner.reset(root, candidates)
+
+    def think(self, budget_ms: float) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self.inner.think(budget_ms)
+        finally:
+            self.decision_ms += (time.perf_counter() - t0) * 1e3
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
 class Episode:
     """One closed-loop drive; :meth:`run` returns its result row."""
 
@@ -259,6 +286,7 @@ class Episode:
 
         self.config: RtaConfig = dataclasses.replace(cfg, route=segs)
         self.clock = ManualClock()
+        self.timed_planner: _TimedPlanner | None = None
         self.arbiter = self._make_arbiter()
         mons: dict[str, Any] = {}
         if "occlusion" in spec.monitors:
@@ -297,12 +325,16 @@ class Episode:
         if self.config.strategy in ("dynamic-simplex", "d-nonmyopic", "nd-nonmyopic"):
             from rta_sdk.planning.ds_planner import DynamicSimplexPlanner
 
-            # the search runs on the host's monotonic clock: its budget and its cost are
-            # compute time (the testbed's default budget is an iteration count, so decisions
-            # do not depend on the host); the arbiter runs on simulation time
-            planner = DynamicSimplexPlanner(self.config, self.schema, self.models.surrogate,
-                                            generative=self.models.generative,
-                                            clock=SYSTEM_CLOCK)
+            # The testbed's default budget is an iteration count, searched on simulation
+            # time: the decisions are a function of the episode's arguments (searched on the
+            # host's clock, re-runs of an episode on a loaded host did not always make the
+            # same decisions: results/closed-loop). A budget below the default is host time (the
+            # planner study's 1-20 ms): then the search runs on the host's clock.
+            host = self.config.planning.budget_ms < HOST_BUDGET_BELOW_MS
+            self.timed_planner = _TimedPlanner(DynamicSimplexPlanner(
+                self.config, self.schema, self.models.surrogate,
+                generative=self.models.generative, clock=SYSTEM_CLOCK if host else self.clock))
+            planner = self.timed_planner
         return Arbiter(self.config, schema=self.schema, surrogate=surrogate,
                        planner=planner, clock=self.clock)
 
@@ -455,7 +487,8 @@ class Episode:
         d = self._arbiter().step(obs)
         if d.planner is not None and d.planner.done and d.planner is not self._last_advice:
             self._last_advice = d.planner
-            self._planner_ms.append(d.planner.elapsed_ms)
+            tp = self.timed_planner
+            self._planner_ms.append(tp.decision_ms if tp is not None else d.planner.elapsed_ms)
             self._planner_iters.append(d.planner.iterations)
         return d, self._drive(world, d, image, t, res)
 
