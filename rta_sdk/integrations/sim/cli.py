@@ -31,7 +31,7 @@ def add_parser(sub: Any) -> None:
     d.add_argument("--route", default="track1", help="track1..track4, random-SEED or a .json")
     d.add_argument("--config", default="DS", choices=CONFIG_NAMES)
     d.add_argument("--fault", default="intermittent", choices=FAULTS)
-    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--seed", type=int, default=5)
     d.add_argument("--weather", default="8,70,20",
                    help="start weather: sun altitude [deg], precipitation [%%], fog [%%]")
     d.add_argument("--gif", default="rta-sim-demo.gif", help="output GIF ('' for none)")
