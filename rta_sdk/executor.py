@@ -254,6 +254,7 @@ class RayExecutor:
         self.max_attempts = _attempts(max_attempts)
         self._ray: Any = cast(Any, require("ray", "ray"))
         self._started = False
+        self._worker_cls: Any = None
         if not self._ray.is_initialized():
             kwargs: dict[str, Any] = {
                 "include_dashboard": False,
@@ -284,7 +285,12 @@ class RayExecutor:
         progress: str | None = None,
     ) -> Iterator[TaskResult[T, R]]:
         ray = self._ray
-        worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+        if self._worker_cls is None:
+            # one remote class per executor: exporting it again for every run, right after
+            # the previous run's actors were killed, once hung in Ray's GCS key-value put
+            # (CI, Ray's test of a lost actor; ray-project/ray#17369 is a similar race)
+            self._worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+        worker_cls = self._worker_cls
         st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
         todo = deque(range(len(tasks)))
         solo: set[int] = set()  # tasks that were on a lost actor: sent alone from now on
