@@ -281,7 +281,10 @@ def test_example_runs_vehicle_and_two_controllers() -> None:
 
     ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh" / "run_example.py"
     r = subprocess.run(
-        [sys.executable, str(ex), "--seconds", "10"], capture_output=True, text=True, timeout=120
+        # 16 s: if the planner's first answer after the occlusion is "keep safety" (its
+        # budget is wall-clock time, so a loaded machine answers differently), the next
+        # timer event (10 s) decides again; in 10 s a CI run once saw no hand-back
+        [sys.executable, str(ex), "--seconds", "16"], capture_output=True, text=True, timeout=150
     )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
