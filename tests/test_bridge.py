@@ -145,8 +145,13 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
         bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
         # out of order, within one session of its own: the controller's own last command may
         # be older than its maximum age by now on a loaded machine (a stale-reset, accepted)
-        bad.put("rta/controller/performant/command", cmd_msg("performant", 7, session="probe"))
-        bad.put("rta/controller/performant/command", cmd_msg("performant", 6, session="probe"))
+        # (a lower seq more than the maximum age after the last one is a stale-reset, accepted:
+        # three back-to-back pairs, so that a scheduler stall between one pair's two messages
+        # does not leave the rule unchecked)
+        for hi in (7, 9, 11):
+            bad.put("rta/controller/performant/command", cmd_msg("performant", hi, session="probe"))
+            bad.put("rta/controller/performant/command",
+                    cmd_msg("performant", hi - 1, session="probe"))
         bad.put("rta/controller/nobody/command", cmd_msg("nobody", 1))
         want = {
             "observation:malformed": 2,
@@ -166,7 +171,14 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
                 st["unknown_keys"]["keys"].get("rta/controller/nobody/command") == 1
             )
 
-        assert wait_for(counted, WAIT_S), status(bad)["rejected"]
+        def missing() -> dict[str, object]:
+            st = status(bad)
+            rej = st["rejected"]
+            return {"rejected, short": {k: (rej.get(k, 0), v) for k, v in want.items()
+                                        if rej.get(k, 0) < v},
+                    "unknown keys": st["unknown_keys"]["keys"]}
+
+        assert wait_for(counted, WAIT_S), missing()
         bad.close()
         assert proc.poll() is None
         # the vehicle goes silent: observation stale -> safety
