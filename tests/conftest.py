@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -34,4 +35,10 @@ def no_leaked_threads():
     before = set(threading.enumerate())
     yield
     leaked = [t for t in threading.enumerate() if t not in before and t.is_alive() and not t.daemon]
+    # a library's own threads (zenoh's pyo3 callbacks) may still be finishing just after a
+    # session closed, on a loaded machine: give them 5 s in all; one that never ends fails
+    deadline = time.monotonic() + 5.0
+    for t in leaked:
+        t.join(max(deadline - time.monotonic(), 0.0))
+    leaked = [t for t in leaked if t.is_alive()]
     assert not leaked, f"test leaked threads: {leaked}"
