@@ -131,6 +131,14 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
         d.alive["safety"] = True
         # bad payloads: rejected, counted per reason, never a crash
         bad = client(port)
+        # zenoh's default congestion control for put (Drop) may discard a 70 kB message's
+        # fragments and the small messages queued behind it when the sending task is starved
+        # (eclipse-zenoh/zenoh#2258; a CI run lost all eight after it): this test is about what
+        # the bridge does with what arrives, so the hostile client blocks instead of dropping
+
+        def put(key: str, payload: bytes) -> None:
+            bad.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
         for payload in (
             b"not json",
             b"[1,2]",
@@ -140,19 +148,18 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
             b'{"v": 1, "seq": ' + b"1" * 5000 + b"}",  # issue 14: ended the process
             b"x" * 70000,
         ):
-            bad.put("rta/vehicle/observation", payload)
-        bad.put("rta/controller/performant/command", b"[" * 5000)  # issue 14: ended it too
-        bad.put("rta/controller/performant/command", cmd_msg("safety", 10**9))
+            put("rta/vehicle/observation", payload)
+        put("rta/controller/performant/command", b"[" * 5000)  # issue 14: ended it too
+        put("rta/controller/performant/command", cmd_msg("safety", 10**9))
         # out of order, within one session of its own: the controller's own last command may
         # be older than its maximum age by now on a loaded machine (a stale-reset, accepted)
         # (a lower seq more than the maximum age after the last one is a stale-reset, accepted:
         # three back-to-back pairs, so that a scheduler stall between one pair's two messages
         # does not leave the rule unchecked)
         for hi in (7, 9, 11):
-            bad.put("rta/controller/performant/command", cmd_msg("performant", hi, session="probe"))
-            bad.put("rta/controller/performant/command",
-                    cmd_msg("performant", hi - 1, session="probe"))
-        bad.put("rta/controller/nobody/command", cmd_msg("nobody", 1))
+            put("rta/controller/performant/command", cmd_msg("performant", hi, session="probe"))
+            put("rta/controller/performant/command", cmd_msg("performant", hi - 1, session="probe"))
+        put("rta/controller/nobody/command", cmd_msg("nobody", 1))
         want = {
             "observation:malformed": 2,
             "observation:unknown-version": 1,
