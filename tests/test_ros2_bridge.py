@@ -97,29 +97,38 @@ def test_ros2_side_drives_through_the_bridge(ros_bridge) -> None:
 
     # -- hostile and wrong input on the planner's topic: rejected, counted, nothing else ---
     bad = client(int(b.cfg.zenoh.listen[0].rsplit(":", 1)[1]))
+    # the hostile client blocks rather than drops (zenoh's default for put: a 70 kB payload
+    # and the messages queued behind it can be discarded when the sender is starved,
+    # eclipse-zenoh/zenoh#2258): the test is about what the bridge does with what arrives
+
+    def put(key: str, payload: bytes, **kw: object) -> None:
+        import zenoh
+
+        bad.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, **kw)
+
     gid = os.urandom(16)
     planner_topic = "0/planner/cmd_vel"
-    bad.put(
+    put(
         f"{planner_topic}/geometry_msgs::msg::dds_::Twist_/RIHS01_{'0' * 64}",
         twist(9.0),
         attachment=attachment(1, gid),
     )
-    bad.put(
+    put(
         f"{planner_topic}/std_msgs::msg::dds_::String_/{m.type_hash('std_msgs/msg/String')}",
         b"\x00\x01\x00\x00",
         attachment=attachment(1, gid),
     )
-    bad.put(KEY["planner"], b"\x00\x01\x00\x00\x01", attachment=attachment(1, gid))
-    bad.put(KEY["planner"], twist(9.0))  # no attachment
-    bad.put(
+    put(KEY["planner"], b"\x00\x01\x00\x00\x01", attachment=attachment(1, gid))
+    put(KEY["planner"], twist(9.0))  # no attachment
+    put(
         KEY["planner"],
         m.serialize(m.twist((float("nan"), 0, 0), (0, 0, 0)), m.TWIST),
         attachment=attachment(1, gid),
     )
-    bad.put(KEY["planner"], twist(9.0), attachment=attachment(2, gid))  # a new GID: accepted
-    bad.put(KEY["planner"], twist(9.0), attachment=attachment(1, gid))  # same GID, older seq
-    bad.put(scene_key(), scene({"road_type": 0.0}), attachment=attachment(1, gid))
-    bad.put(KEY["planner"], b"\x00\x01" + b"\0" * 70_000, attachment=attachment(3, gid))
+    put(KEY["planner"], twist(9.0), attachment=attachment(2, gid))  # a new GID: accepted
+    put(KEY["planner"], twist(9.0), attachment=attachment(1, gid))  # same GID, older seq
+    put(scene_key(), scene({"road_type": 0.0}), attachment=attachment(1, gid))
+    put(KEY["planner"], b"\x00\x01" + b"\0" * 70_000, attachment=attachment(3, gid))
     want = {
         "command:type-hash-mismatch": 1,
         "command:type-mismatch": 1,
