@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 pytest.importorskip("highway_env")
@@ -103,6 +104,42 @@ def test_report_of_a_missing_folder_is_a_clear_error(tmp_path: Path, capsys) -> 
     assert "episodes.csv not found" in capsys.readouterr().err
 
 
+HEADER = "part,scenario,config,route,fault,seed,completed,travel_time_s\n"
+GOOD = "main,merge,idm,random-1-merge,none,1,True,112.5\n"
+
+
+@pytest.mark.parametrize(("text", "expect"), [
+    ("a,b\n1,2\n", "columns ['config', 'fault', 'seed', 'completed'] missing"),
+    (HEADER + GOOD + "main,merge,idm,random-1-merge,none,1,True\n", "line 3: 8 columns"),
+    (HEADER + GOOD + GOOD.replace("112.5", "fast"), "line 3: column 'travel_time_s': 'fast'"),
+    (HEADER + GOOD.replace(",1,True", ",x,True"), "line 2: column 'seed': 'x'"),
+    (HEADER + GOOD.replace("True", "yes"), "line 2: column 'completed': 'yes'; allowed"),
+    ("", "columns ['config', 'fault', 'seed', 'completed'] missing"),
+])
+def test_a_malformed_episodes_file_is_a_clear_error(tmp_path: Path, capsys, text: str,
+                                                    expect: str) -> None:
+    (tmp_path / "episodes.csv").write_text(text, encoding="utf-8")
+    with pytest.raises(rp.StudyFileError, match=None) as e:
+        rp.load_rows(tmp_path)
+    assert expect in str(e.value), str(e.value)
+    # the command says the same, on stderr, and fails without a traceback
+    assert main(["sim", "report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert expect in err and "Traceback" not in err
+
+
+def test_a_binary_episodes_file_is_a_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "episodes.csv").write_bytes(b"\xff\xfe\x00garbage\x00")
+    with pytest.raises(rp.StudyFileError, match="cannot be read as CSV"):
+        rp.load_rows(tmp_path)
+
+
+def test_a_wellformed_file_loads_typed_rows(tmp_path: Path) -> None:
+    (tmp_path / "episodes.csv").write_text(HEADER + GOOD, encoding="utf-8")
+    (r,) = rp.load_rows(tmp_path)
+    assert (r["seed"], r["completed"], r["failed"], r["travel_time_s"]) == (1, True, False, 112.5)
+
+
 # -- the verdict rules on constructed rows -------------------------------------------------
 def _row(config: str, fault: str, seed: int, *, failed: bool = False, time_s: float = 100.0,
          rev: int = 0, scenario: str = "highway") -> dict[str, Any]:
@@ -159,3 +196,9 @@ def test_bootstrap_and_paired_tests() -> None:
     assert rp.wilcoxon_paired([1, 2, 3], [1, 2, 3]) == 1.0
     assert rp.wilcoxon_paired(list(range(20)), [x + 5 for x in range(20)], "less") < 0.001
     assert rp.fisher(0, 40, 10, 40, "less") < 0.01
+    # the ratio of medians: its interval holds the observed ratio and is seeded
+    ds, perf = [110.0 + i % 7 for i in range(30)], [100.0 + i % 5 for i in range(30)]
+    lo, hi = rp._ratio_ci(ds, perf)
+    assert lo < float(np.median(ds) / np.median(perf)) < hi and hi - lo < 0.2
+    assert rp._ratio_ci(ds, perf) == (lo, hi)
+    assert rp._ratio_ci([2.0, 2.0], [1.0]) == (2.0, 2.0)

@@ -200,7 +200,13 @@ def _report(args: argparse.Namespace) -> int:
         print(f"rta sim report: {args.dir}/episodes.csv not found (write it with "
               "`rta sim run --out DIR`)", file=sys.stderr)
         return 2
-    _print_report(args.dir)
+    from .report import StudyFileError
+
+    try:
+        _print_report(args.dir)
+    except StudyFileError as exc:
+        print(f"rta sim report: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from rta_sdk.errors import RtaError
+
 from .study import ABLATION_CONFIGS, MAIN_CONFIGS, SENSITIVITY_LEVELS, planner_variants
 
 ALPHA = 0.05
@@ -45,25 +47,71 @@ FLAG_KEYS = ("completed", "collision", "timeout")
 
 
 # -- reading ---------------------------------------------------------------------------
+REQUIRED_COLUMNS = ("config", "fault", "seed", "completed")
+
+
+class StudyFileError(RtaError, ValueError):
+    """An ``episodes.csv`` that cannot be read as a study: names the file, the line and the
+    column, and what was expected there."""
+
+
+def _parse(d: dict[str, Any], where: str) -> None:
+    """Type the known columns of one row in place (raises StudyFileError)."""
+    k = ""
+    try:
+        for k in FLOAT_KEYS:
+            if d.get(k) not in (None, ""):
+                d[k] = float(d[k])
+            elif k in d:
+                d[k] = math.nan
+        for k in INT_KEYS:
+            if d.get(k) not in (None, ""):
+                d[k] = int(float(d[k]))
+            elif k in d and k == "seed":
+                raise ValueError("empty")
+            elif k in d:
+                d[k] = 0
+    except (TypeError, ValueError) as exc:
+        raise StudyFileError(f"{where}: column {k!r}: {d.get(k)!r} is not a number "
+                             f"({exc})") from None
+    for k in FLAG_KEYS:
+        if k in d:
+            v = str(d[k]).strip().lower()
+            if v not in ("true", "false", "1", "0", "1.0", "0.0"):
+                raise StudyFileError(f"{where}: column {k!r}: {d[k]!r}; allowed: True, "
+                                     "False, 1, 0")
+            d[k] = v in ("true", "1", "1.0")
+
+
 def load_rows(path: str | Path) -> list[dict[str, Any]]:
-    """``episodes.csv`` (or a folder holding it) as typed rows."""
+    """``episodes.csv`` (or a folder holding it) as typed rows.
+
+    Raises :class:`StudyFileError` for a file that is not a study's: a missing required
+    column (:data:`REQUIRED_COLUMNS`), a row with more or fewer fields than the header, a
+    number or flag that does not parse."""
     p = Path(path)
     if p.is_dir():
         p = p / "episodes.csv"
-    with open(p, encoding="utf-8") as fh:
-        raw = list(csv.DictReader(fh))
+    try:
+        with open(p, encoding="utf-8", newline="") as fh:
+            reader = csv.DictReader(fh)
+            header = list(reader.fieldnames or [])
+            raw = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise StudyFileError(f"{p}: cannot be read as CSV: {exc}") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise StudyFileError(f"{p}: columns {missing} missing (header: {header[:8]}"
+                             f"{' ...' if len(header) > 8 else ''}); an episodes.csv of "
+                             "`rta sim run` has them")
     rows = []
-    for r in raw:
+    for i, r in enumerate(raw, start=2):
+        where = f"{p}, line {i}"
+        if None in r or any(v is None for v in r.values()):
+            raise StudyFileError(f"{where}: {len(header)} columns in the header, a different "
+                                 "number in this row")
         d: dict[str, Any] = dict(r)
-        for k in FLOAT_KEYS:
-            if k in d:
-                d[k] = float(d[k])
-        for k in INT_KEYS:
-            if k in d:
-                d[k] = int(float(d[k]))
-        for k in FLAG_KEYS:
-            if k in d:
-                d[k] = str(d[k]).strip().lower() in ("1", "true", "1.0")
+        _parse(d, where)
         d.setdefault("part", "main")
         d.setdefault("variant", "")
         d.setdefault("scenario", d.get("route", ""))
@@ -251,15 +299,23 @@ def _test(tests: Sequence[dict[str, Any]], fault: str, scen: str, base: str
 
 
 def _ratio_ci(ds: Sequence[float], perf: Sequence[float]) -> tuple[float, float]:
-    """95 % bootstrap interval of median(ds) / median(perf), the two resampled apart."""
+    """95 % percentile bootstrap interval of median(ds) / median(perf), the two samples
+    resampled independently (scipy's bootstrap, seeded)."""
     a, b = np.asarray(ds, dtype=float), np.asarray(perf, dtype=float)
     if a.size == 0 or b.size == 0:
         return (math.nan, math.nan)
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
-    ia = rng.integers(0, a.size, size=(BOOTSTRAP_RESAMPLES, a.size))
-    ib = rng.integers(0, b.size, size=(BOOTSTRAP_RESAMPLES, b.size))
-    r = np.median(a[ia], axis=1) / np.median(b[ib], axis=1)
-    return (float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5)))
+    if np.all(a == a[0]) and np.all(b == b[0]):
+        v = float(a[0] / b[0])
+        return (v, v)
+    from scipy.stats import bootstrap
+
+    def ratio(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.asarray(np.median(x, axis=axis) / np.median(y, axis=axis))
+
+    res = bootstrap((a, b), ratio, n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
+                    paired=False, vectorized=True,
+                    random_state=np.random.default_rng(BOOTSTRAP_SEED))
+    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
 
 
 def claim_safety(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]]
