@@ -7,7 +7,7 @@ quality there (ROC-AUC of the prediction against the outcome), and the break-eve
 a2 / a1 at which the myopic selector, with a perfectly calibrated surrogate, would prefer IDM:
 (speed_learned - speed_idm) / (collision_learned - collision_idm).
 
-    python benchmarks/sim_tradeoff.py out/highway/heldout [--models DIR]
+    python benchmarks/sim_tradeoff.py out/highway/heldout [--models DIR]   (extras sim, train)
 """
 
 from __future__ import annotations
@@ -25,11 +25,13 @@ FAMILIES = {0: "highway", 1: "merge", 2: "roundabout", 3: "intersection"}
 
 
 def auc(score: np.ndarray, label: np.ndarray) -> float:
-    pos, neg = score[label > 0.5], score[label <= 0.5]
-    if pos.size == 0 or neg.size == 0:
+    """ROC-AUC (scikit-learn, extra ``train``); NaN where only one outcome occurs."""
+    from sklearn.metrics import roc_auc_score
+
+    y = label > 0.5
+    if y.all() or not y.any():
         return math.nan
-    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
-    return float(greater / (pos.size * neg.size))
+    return float(roc_auc_score(y, score))
 
 
 def main() -> int:
