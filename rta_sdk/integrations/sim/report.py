@@ -274,7 +274,8 @@ def main_tests(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 rx, ry = pairs(ds, b, "reverse_switches")
                 out.append({
                     "fault": fault, "scenario": scen, "baseline": base,
-                    "failures_DS": f"{fa}/{len(ds)}", "failures_baseline": f"{fb}/{len(b)}",
+                    "failures_DS": fa, "runs_DS": len(ds),
+                    "failures_baseline": fb, "runs_baseline": len(b),
                     "fisher_two_sided": fisher(fa, len(ds), fb, len(b)),
                     "fisher_DS_more": fisher(fa, len(ds), fb, len(b), "greater"),
                     "fisher_DS_fewer": fisher(fa, len(ds), fb, len(b), "less"),
@@ -288,6 +289,11 @@ def main_tests(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "wilcoxon_reverse_DS_fewer": wilcoxon_paired(rx, ry, "less"),
                 })
     return out
+
+
+def _frac(t: dict[str, Any], who: str) -> str:
+    """``failures/runs`` of one side (``DS`` or ``baseline``) of a test, for the text."""
+    return f"{t[f'failures_{who}']}/{t[f'runs_{who}']}"
 
 
 def _test(tests: Sequence[dict[str, Any]], fault: str, scen: str, base: str
@@ -334,8 +340,8 @@ def claim_safety(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]]
         if fault != "none":
             ok_perf &= fewer
         evidence.append(
-            f"{fault}: DS {ti['failures_DS']} vs IDM {ti['failures_baseline']} (one-sided "
-            f"p = {ti['fisher_DS_more']:.3g}), vs learned {tp['failures_baseline']} (DS fewer: "
+            f"{fault}: DS {_frac(ti, 'DS')} vs IDM {_frac(ti, 'baseline')} (one-sided "
+            f"p = {ti['fisher_DS_more']:.3g}), vs learned {_frac(tp, 'baseline')} (DS fewer: "
             f"p = {tp['fisher_DS_fewer']:.3g})")
     verdict = "refuted" if refuted else ("shown" if ok_idm and ok_perf else "not shown")
     return {"claim": "1: as safe as the safety controller alone", "verdict": verdict,
@@ -388,7 +394,7 @@ def claim_switching(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, An
     if t is None:
         return {"claim": "3: fewer reverse switches than GS", "verdict": "not shown",
                 "evidence": ["no intermittent-fault episodes of DS and GS"]}
-    fa, fb = (int(x.split("/")[0]) for x in (t["failures_DS"], t["failures_baseline"]))
+    fa, fb = t["failures_DS"], t["failures_baseline"]
     fewer = t["wilcoxon_reverse_DS_fewer"] < ALPHA
     more_rev = t["reverse_DS"] > t["reverse_baseline"] and t["wilcoxon_reverse"] < ALPHA
     more_fail = t["fisher_DS_more"] < ALPHA
@@ -396,8 +402,8 @@ def claim_switching(rows: Sequence[dict[str, Any]], tests: Sequence[dict[str, An
                "shown" if fewer and fa <= fb else "not shown")
     ev = [f"intermittent: reverse switches DS {t['reverse_DS']:.2f} vs GS "
           f"{t['reverse_baseline']:.2f} per episode (Wilcoxon, DS fewer: p = "
-          f"{t['wilcoxon_reverse_DS_fewer']:.3g}); failures DS {t['failures_DS']} vs GS "
-          f"{t['failures_baseline']} (DS more: p = {t['fisher_DS_more']:.3g})"]
+          f"{t['wilcoxon_reverse_DS_fewer']:.3g}); failures DS {_frac(t, 'DS')} vs GS "
+          f"{_frac(t, 'baseline')} (DS more: p = {t['fisher_DS_more']:.3g})"]
     # per family too: where the domain rules forbid DS a reverse switch (and GS, which has
     # none, may switch back), fewer switches say nothing about the planner
     for tt in tests:
@@ -618,8 +624,8 @@ def _markdown(rows: Sequence[dict[str, Any]], summ: Sequence[dict[str, Any]],
         for t in tests:
             if t["scenario"] != "all":
                 continue
-            md.append(f"| {t['fault']} | {t['baseline']} | {t['failures_DS']} / "
-                      f"{t['failures_baseline']} | {t['fisher_two_sided']:.3g} | "
+            md.append(f"| {t['fault']} | {t['baseline']} | {_frac(t, 'DS')} / "
+                      f"{_frac(t, 'baseline')} | {t['fisher_two_sided']:.3g} | "
                       f"{t['time_pairs']} | {t['median_time_ratio_paired']:.3f} | "
                       f"{t['wilcoxon_time']:.3g} | {t['reverse_DS']:.2f} / "
                       f"{t['reverse_baseline']:.2f} | {t['wilcoxon_reverse']:.3g} |")
