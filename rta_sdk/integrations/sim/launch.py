@@ -127,7 +127,10 @@ class Fleet:
         self.procs[name] = p
         # who is running, for an operator (and the tests) to check that none is left over
         pids = {n: q.pid for n, q in self.procs.items()}
-        (self.workdir / "pids.json").write_text(json.dumps(pids), encoding="utf-8")
+        # written whole or not at all (a reader polling it never sees half a file)
+        tmp = self.workdir / "pids.json.tmp"
+        tmp.write_text(json.dumps(pids), encoding="utf-8")
+        os.replace(tmp, self.workdir / "pids.json")
         return p
 
     def log(self, name: str) -> str:
