@@ -89,3 +89,59 @@ def test_the_shipped_highway_set_is_whole_and_is_what_the_loop_runs() -> None:
             "sun_altitude": 50, "precipitation": 20, "fog": 10}
     ok, failed = (models.surrogate.score({**base, "camera_failed": c}) for c in (0, 1))
     assert failed[0].collision > ok[0].collision
+
+
+def test_building_a_road_network_leaves_highway_envs_vehicle_classes_alone(monkeypatch) -> None:
+    # IntersectionEnv's reset sets IDMVehicle.DISTANCE_WANTED, COMFORT_ACC_MAX and
+    # COMFORT_ACC_MIN on the class; the testbed builds its networks with the envs, once per
+    # process, so a leak changed every later episode's traffic in that process
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from rta_sdk.integrations.sim.scenarios import Family, family
+
+    marks = {"DISTANCE_WANTED": 11.5, "COMFORT_ACC_MAX": 2.5, "COMFORT_ACC_MIN": -4.5}
+    for k, v in marks.items():
+        monkeypatch.setattr(IDMVehicle, k, v)
+    # the networks built from an env are built again (and put back afterwards)
+    monkeypatch.setattr(Family, "_networks", {})
+    for spec in (SegmentSpec("merge"), SegmentSpec("roundabout", exit="east"),
+                 SegmentSpec("intersection", exit="left")):
+        assert family(spec.family).network(spec) is not None
+    assert {k: getattr(IDMVehicle, k) for k in marks} == marks
+
+
+_HISTORY = """
+import json, sys
+from rta_sdk.integrations.sim.routes import Route, SegmentSpec
+from rta_sdk.integrations.sim.testbed import HOST_COLUMNS, Episode, EpisodeSpec, models_for
+
+def row(config, seed, *segments):
+    spec = EpisodeSpec(config=config, seed=seed, route=Route("r", segments))
+    r = Episode(spec, models_for(None)).run().row()
+    return {k: v for k, v in r.items() if k not in HOST_COLUMNS}
+
+merge = SegmentSpec("merge", density=2)
+first = row("idm", 101, merge)
+row("learned", 100, SegmentSpec("intersection", density=4, exit="left"))
+print(json.dumps([first, row("idm", 101, merge)]))
+"""
+
+
+def test_an_episode_does_not_depend_on_what_the_process_ran_before() -> None:
+    # a fresh interpreter: the first merge episode runs before any intersection was built
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import rta_sdk
+
+    root = str(Path(rta_sdk.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    out = subprocess.run([sys.executable, "-c", _HISTORY], env=env, capture_output=True,
+                         text=True, timeout=300, check=True)
+    first, again = json.loads(out.stdout.strip().splitlines()[-1])
+    assert first["steps"] > 50
+    assert again == first

@@ -16,6 +16,7 @@ Adding a family: subclass :class:`Family`, implement ``network``, ``labels`` and
 from __future__ import annotations
 
 import math
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -73,6 +74,49 @@ def he() -> Any:
     if _HE is None:
         _HE = _he()
     return _HE
+
+
+def env_road(env_cls: Any) -> Any:
+    """The road (network and obstacles) that a highway-env environment builds, with
+    highway-env's vehicle classes left as they were.
+
+    Constructing an environment resets it, and a reset may configure vehicle *classes*:
+    ``IntersectionEnv`` sets ``IDMVehicle.DISTANCE_WANTED``, ``COMFORT_ACC_MAX`` and
+    ``COMFORT_ACC_MIN`` for every IDM car of the process from then on. Networks are built
+    once per process, so without this an episode's traffic would depend on whether the
+    process had met an intersection before (a grid worker had, a fresh process had not)."""
+    kept = _vehicle_class_attributes()
+    try:
+        env = env_cls(config={"simulation_frequency": 10, "policy_frequency": 10})
+        env._make_road()
+    finally:
+        _restore_class_attributes(kept)
+    return env.road
+
+
+def _vehicle_class_attributes() -> dict[type, dict[str, Any]]:
+    he()  # the vehicle modules, imported
+    out: dict[type, dict[str, Any]] = {}
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not name.startswith("highway_env.vehicle"):
+            continue
+        for cls in vars(mod).values():
+            if isinstance(cls, type) and cls.__module__ == name:
+                out[cls] = {k: v for k, v in vars(cls).items() if not k.startswith("__")}
+    return out
+
+
+_MISSING = object()
+
+
+def _restore_class_attributes(kept: dict[type, dict[str, Any]]) -> None:
+    for cls, attrs in kept.items():
+        now = {k: v for k, v in vars(cls).items() if not k.startswith("__")}
+        for k in now.keys() - attrs.keys():
+            delattr(cls, k)
+        for k, v in attrs.items():
+            if now.get(k, _MISSING) is not v:
+                setattr(cls, k, v)
 
 
 # -- the ego vehicle --------------------------------------------------------------------
@@ -655,9 +699,8 @@ class Merge(Family):
         if key not in self._networks:
             from highway_env.envs.merge_env import MergeEnv
 
-            env = MergeEnv(config={"simulation_frequency": 10, "policy_frequency": 10})
-            env._make_road()
-            self._networks[key] = (env.road.network, [o.position.copy() for o in env.road.objects])
+            road = env_road(MergeEnv)
+            self._networks[key] = (road.network, [o.position.copy() for o in road.objects])
         return self._networks[key][0]
 
     def make_road(self, network: Any, rng: np.random.Generator) -> Any:
@@ -737,9 +780,7 @@ class Roundabout(Family):
         if key not in self._networks:
             from highway_env.envs.roundabout_env import RoundaboutEnv
 
-            env = RoundaboutEnv(config={"simulation_frequency": 10, "policy_frequency": 10})
-            env._make_road()
-            net = env.road.network
+            net = env_road(RoundaboutEnv).network
             # cars in the ring have the right of way over cars entering it; an urban speed
             # limit (highway-env's road rules reset yielding cars to the lane's limit)
             for a, tos in net.graph.items():
@@ -839,9 +880,7 @@ class Intersection(Family):
         if key not in self._networks:
             from highway_env.envs.intersection_env import IntersectionEnv
 
-            env = IntersectionEnv(config={"simulation_frequency": 10, "policy_frequency": 10})
-            env._make_road()
-            self._networks[key] = env.road.network
+            self._networks[key] = env_road(IntersectionEnv).network
         return self._networks[key]
 
 
@@ -894,7 +933,11 @@ class Intersection(Family):
         dest = (c + 2) % 4 if rng.random() < 0.75 else (c - 1) % 4
         v.plan_route_to(f"o{dest}")
         v.route = [(a, b, 0 if i is None else i) for a, b, i in v.route]
+        # highway-env's intersection traffic (IntersectionEnv._make_vehicles), set on the car:
+        # the env sets them on the IDMVehicle class, for every car of the process
         v.DISTANCE_WANTED = 7.0
+        v.COMFORT_ACC_MAX = 6.0
+        v.COMFORT_ACC_MIN = -3.0
         v.enable_lane_change = False
         self._junction_car(v, road, priority=True)
         road.vehicles.append(v)
