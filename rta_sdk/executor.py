@@ -18,6 +18,7 @@ error: never silently dropped. Progress shows as a tqdm bar on stderr when tqdm 
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import traceback
@@ -32,11 +33,14 @@ from .errors import ConfigError, require
 
 T = TypeVar("T")
 R = TypeVar("R")
+log = logging.getLogger(__name__)
 
 KINDS = ("local", "ray", "inline")
 RAY_DEPTH = 2  # chunks queued at a Ray actor at once (one running, one waiting)
 RAY_CHUNK_MAX = 16  # tasks per Ray call at most
 RAY_LOST_WAIT_S = 10.0  # how long a dead actor's pending results may take to resolve
+RAY_STALL_S = 900.0  # no result from any actor for this long: the cluster is stalled
+RAY_STALL_RECOVERIES = 1  # fresh actors tried after a stall before the rest is given up
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +116,10 @@ class _Run(Generic[T, R]):
 
     def ok(self, i: int, value: R) -> Iterator[TaskResult[T, R]]:
         return self._release(TaskResult(i, self.tasks[i], value, None, self.attempts[i]))
+
+    def abandon(self, i: int, error: str) -> Iterator[TaskResult[T, R]]:
+        """Report task ``i`` as failed now, whatever its attempts."""
+        return self._release(TaskResult(i, self.tasks[i], None, error, self.attempts[i]))
 
     def failed(self, i: int, error: str, again: deque[int]) -> Iterator[TaskResult[T, R]]:
         """Queue task ``i`` again, or report it once it has had every attempt."""
@@ -241,15 +249,33 @@ class RayExecutor:
     :meth:`close` shuts down; ``"auto"`` or ``"ray://host:10001"`` joins an existing one (left
     running). Tasks and results travel through Ray's object store: keep them small. A lost
     actor is replaced and its task retried.
+
+    ``stall_timeout_s``: when no actor returns anything for this long (a stuck cluster: a
+    CI run once saw Ray's driver wait for an actor registration that never completed, on a
+    starved machine), the actors are replaced and their unfinished tasks sent again
+    (uncharged, :data:`RAY_STALL_RECOVERIES` times); after that every task not finished is
+    reported failed (``ray: stalled ...``) instead of the run hanging. It must exceed the
+    longest chunk's run time (up to :data:`RAY_CHUNK_MAX` tasks); ``None`` waits forever.
     """
 
     name = "ray"
 
     def __init__(
-        self, workers: int | None = None, address: str | None = None, max_attempts: int = 3
+        self,
+        workers: int | None = None,
+        address: str | None = None,
+        max_attempts: int = 3,
+        stall_timeout_s: float | None = RAY_STALL_S,
     ) -> None:
         if workers is not None and workers < 1:
             raise ConfigError(f"workers: must be >= 1, got {workers}")
+        if stall_timeout_s is not None and (
+            isinstance(stall_timeout_s, bool)
+            or not isinstance(stall_timeout_s, (int, float))
+            or not stall_timeout_s > 0
+        ):
+            raise ConfigError(f"stall_timeout_s: must be > 0 or None, got {stall_timeout_s!r}")
+        self.stall_timeout_s = stall_timeout_s
         self.address = address = ray_address(address)
         self.max_attempts = _attempts(max_attempts)
         self._ray: Any = cast(Any, require("ray", "ray"))
@@ -303,6 +329,7 @@ class RayExecutor:
             a = worker_cls.remote(setup)
             queues[id(a)] = (a, deque())
         owner: dict[Any, int] = {}  # pending ref -> its actor's key
+        stalls = 0
         try:
             while todo or owner:
                 for key, (actor, q) in list(queues.items()):
@@ -315,7 +342,15 @@ class RayExecutor:
                         ref = actor.run.remote(fn, [tasks[i] for i in chunk])
                         q.append((ref, chunk))
                         owner[ref] = key
-                (ref,), _ = ray.wait(list(owner), num_returns=1)
+                ready, _ = ray.wait(list(owner), num_returns=1, timeout=self.stall_timeout_s)
+                if not ready:
+                    stalls += 1
+                    spawn_new = lambda: worker_cls.remote(setup)  # noqa: E731
+                    yield from self._stalled(st, queues, owner, todo, solo,
+                                             stalls > RAY_STALL_RECOVERIES, spawn_new)
+                    continue
+                (ref,) = ready
+                stalls = 0  # progress: a later stall gets its own recovery
                 key = owner.pop(ref)
                 actor, q = queues[key]
                 chunk = next(c for r, c in q if r == ref)
@@ -339,6 +374,48 @@ class RayExecutor:
                     ray.kill(actor)
                 except Exception:  # already gone
                     continue
+
+    def _stalled(
+        self,
+        st: _Run[T, R],
+        queues: dict[int, tuple[Any, deque[tuple[Any, list[int]]]]],
+        owner: dict[Any, int],
+        todo: deque[int],
+        solo: set[int],
+        give_up: bool,
+        spawn: Callable[[], Any],
+    ) -> Iterator[TaskResult[T, R]]:
+        """Nothing came back within ``stall_timeout_s``: replace every actor and send its
+        unfinished tasks again uncharged, each alone (one of them may be what stalls), or
+        (``give_up``) report every task not finished as failed, so that the run ends with
+        what it has."""
+        ray = self._ray
+        unfinished = [i for _, q in queues.values() for _, chunk in q for i in chunk]
+        log.warning("ray: no result within %g s from %d actors (%d tasks unfinished)%s",
+                    self.stall_timeout_s, len(queues), len(unfinished) + len(todo),
+                    ": giving up" if give_up else ": replacing the actors")
+        for actor, _ in list(queues.values()):
+            try:
+                ray.kill(actor)
+            except Exception:  # already gone
+                continue
+        n = len(queues)
+        queues.clear()
+        owner.clear()
+        if give_up:
+            why = (f"ray: stalled: no result from any actor within {self.stall_timeout_s:g} s, "
+                   f"{RAY_STALL_RECOVERIES + 1} times; the task was not finished")
+            for i in sorted({*unfinished, *todo}):
+                yield from st.abandon(i, why)
+            todo.clear()
+            return
+        for i in unfinished:
+            st.attempts[i] -= 1
+            solo.add(i)
+        todo.extendleft(sorted(unfinished, reverse=True))
+        for _ in range(n):
+            a = spawn()
+            queues[id(a)] = (a, deque())
 
     def _lost(
         self,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -31,6 +32,8 @@ def square(task: tuple[int, str]) -> tuple[int, int, int]:
         raise ValueError(f"task {n} is bad")
     if kind == "die":
         os._exit(3)  # the worker process dies
+    if kind.startswith("sleep:"):
+        time.sleep(float(kind[len("sleep:") :]))  # longer than the stall timeout
     if kind.startswith("flaky:"):
         marker = Path(kind[len("flaky:") :])
         if not marker.exists():
@@ -108,7 +111,9 @@ def test_ray_gives_the_same_results_and_survives_a_lost_actor() -> None:
     from rta_sdk.executor import RayExecutor
 
     rcp.register_pickle_by_value(sys.modules[__name__])  # the tests are not on workers' path
-    ex = RayExecutor(workers=2)
+    # a stuck cluster (seen once on a starved CI machine: an actor registration that never
+    # completed) is replaced after 60 s rather than hanging the test run
+    ex = RayExecutor(workers=2, stall_timeout_s=60.0)
     try:
         tasks = [(n, "raise" if n == 5 else ("die" if n == 7 else "ok")) for n in range(12)]
         res = list(ex.run(square, tasks, setup=setup))
@@ -134,6 +139,41 @@ def test_ray_gives_the_same_results_and_survives_a_lost_actor() -> None:
     finally:
         ex.close()
     assert not ray.is_initialized()
+
+
+@pytest.mark.slow
+def test_a_stalled_ray_run_ends_with_what_it_has() -> None:
+    """No result from any actor within stall_timeout_s: fresh actors get the unfinished
+    tasks (uncharged, each alone: the task queued behind the stuck one then finishes); a
+    second stall without progress reports what is left failed instead of hanging."""
+    pytest.importorskip("ray")
+    import ray.cloudpickle as rcp
+
+    from rta_sdk.executor import RayExecutor
+
+    rcp.register_pickle_by_value(sys.modules[__name__])
+    ex = RayExecutor(workers=2, stall_timeout_s=4.0)
+    try:
+        tasks = [(0, "ok"), (1, "ok"), (2, "sleep:120"), (3, "ok")]
+        t0 = time.monotonic()
+        res = list(ex.run(square, tasks, setup=setup))
+        took = time.monotonic() - t0
+    finally:
+        ex.close()
+    assert [r.index for r in res] == [0, 1, 2, 3]
+    assert [r.ok for r in res] == [True, True, False, True]
+    assert [r.value[:2] for r in res if r.ok] == [(0, 0), (1, 1), (3, 9)]  # type: ignore[index]
+    assert "ray: stalled" in (res[2].error or "") and res[2].attempts == 1
+    assert took < 60.0, took  # a few stalls of 4 s and actor start-ups, not the 120 s sleep
+
+
+def test_a_bad_stall_timeout_names_it() -> None:
+    pytest.importorskip("ray")
+    from rta_sdk.executor import RayExecutor
+
+    for bad in (0, -1.0, True, "10"):
+        with pytest.raises(ConfigError, match="stall_timeout_s"):
+            RayExecutor(workers=1, stall_timeout_s=bad)  # type: ignore[arg-type]
 
 
 def test_ray_chunks_balance_the_workers_and_isolate_suspects() -> None:
