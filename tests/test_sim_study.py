@@ -113,6 +113,7 @@ GOOD = "main,merge,idm,random-1-merge,none,1,True,112.5\n"
     (HEADER + GOOD + "main,merge,idm,random-1-merge,none,1,True\n", "line 3: 8 columns"),
     (HEADER + GOOD + GOOD.replace("112.5", "fast"), "line 3: column 'travel_time_s': 'fast'"),
     (HEADER + GOOD.replace(",1,True", ",x,True"), "line 2: column 'seed': 'x'"),
+    (HEADER + GOOD.replace(",1,True", ",,True"), "line 2: column 'seed': ''"),
     (HEADER + GOOD.replace("True", "yes"), "line 2: column 'completed': 'yes'; allowed"),
     ("", "columns ['config', 'fault', 'seed', 'completed'] missing"),
 ])

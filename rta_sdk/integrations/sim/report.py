@@ -56,7 +56,8 @@ class StudyFileError(RtaError, ValueError):
 
 
 def _parse(d: dict[str, Any], where: str) -> None:
-    """Type the known columns of one row in place (raises StudyFileError)."""
+    """Type the known columns of one row in place (raises StudyFileError); an empty
+    measurement (a float column) is NaN, an empty count or seed is an error."""
     k = ""
     try:
         for k in FLOAT_KEYS:
@@ -64,13 +65,9 @@ def _parse(d: dict[str, Any], where: str) -> None:
                 d[k] = float(d[k])
             elif k in d:
                 d[k] = math.nan
-        for k in INT_KEYS:
-            if d.get(k) not in (None, ""):
+        for k in INT_KEYS:  # counts and the seed: never guessed
+            if k in d:
                 d[k] = int(float(d[k]))
-            elif k in d and k == "seed":
-                raise ValueError("empty")
-            elif k in d:
-                d[k] = 0
     except (TypeError, ValueError) as exc:
         raise StudyFileError(f"{where}: column {k!r}: {d.get(k)!r} is not a number "
                              f"({exc})") from None
