@@ -317,6 +317,10 @@ class RayExecutor:
             # (CI, Ray's test of a lost actor; ray-project/ray#17369 is a similar race)
             self._worker_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
         worker_cls = self._worker_cls
+
+        def spawn() -> Any:
+            return worker_cls.remote(setup)
+
         st: _Run[T, R] = _Run(tasks, self.max_attempts, progress)
         todo = deque(range(len(tasks)))
         solo: set[int] = set()  # tasks that were on a lost actor: sent alone from now on
@@ -326,7 +330,7 @@ class RayExecutor:
         # current one runs, so the driver's round trip is not idle time on the worker
         queues: dict[int, tuple[Any, deque[tuple[Any, list[int]]]]] = {}
         for _ in range(n_actors):
-            a = worker_cls.remote(setup)
+            a = spawn()
             queues[id(a)] = (a, deque())
         owner: dict[Any, int] = {}  # pending ref -> its actor's key
         stalls = 0
@@ -345,9 +349,8 @@ class RayExecutor:
                 ready, _ = ray.wait(list(owner), num_returns=1, timeout=self.stall_timeout_s)
                 if not ready:
                     stalls += 1
-                    spawn_new = lambda: worker_cls.remote(setup)  # noqa: E731
                     yield from self._stalled(st, queues, owner, todo, solo,
-                                             stalls > RAY_STALL_RECOVERIES, spawn_new)
+                                             stalls > RAY_STALL_RECOVERIES, spawn)
                     continue
                 (ref,) = ready
                 stalls = 0  # progress: a later stall gets its own recovery
@@ -357,7 +360,6 @@ class RayExecutor:
                 try:
                     outcomes = ray.get(ref)
                 except ray.exceptions.RayActorError as exc:
-                    spawn = lambda: worker_cls.remote(setup)  # noqa: E731
                     yield from self._lost(st, queues, owner, key, exc, todo, solo, spawn)
                     continue
                 except ray.exceptions.RayTaskError as exc:  # the chunk runner itself failed
@@ -369,11 +371,15 @@ class RayExecutor:
                 yield from _outcomes(st, chunk, outcomes, todo)
         finally:
             st.bar.close()
-            for actor, _ in queues.values():
-                try:
-                    ray.kill(actor)
-                except Exception:  # already gone
-                    continue
+            self._kill(queues)
+
+    def _kill(self, queues: dict[int, tuple[Any, deque[tuple[Any, list[int]]]]]) -> None:
+        """Kill every actor of ``queues`` (one already gone is skipped)."""
+        for actor, _ in queues.values():
+            try:
+                self._ray.kill(actor)
+            except Exception:  # already gone
+                continue
 
     def _stalled(
         self,
@@ -389,16 +395,11 @@ class RayExecutor:
         unfinished tasks again uncharged, each alone (one of them may be what stalls), or
         (``give_up``) report every task not finished as failed, so that the run ends with
         what it has."""
-        ray = self._ray
         unfinished = [i for _, q in queues.values() for _, chunk in q for i in chunk]
         log.warning("ray: no result within %g s from %d actors (%d tasks unfinished)%s",
                     self.stall_timeout_s, len(queues), len(unfinished) + len(todo),
                     ": giving up" if give_up else ": replacing the actors")
-        for actor, _ in list(queues.values()):
-            try:
-                ray.kill(actor)
-            except Exception:  # already gone
-                continue
+        self._kill(queues)
         n = len(queues)
         queues.clear()
         owner.clear()

@@ -12,6 +12,7 @@ zenoh = pytest.importorskip("zenoh")
 from zenoh_helpers import (  # noqa: E402
     DEFAULTS_FULL_SEARCH,
     GREEDY,
+    blocking_put,
     client,
     cmd_msg,
     free_port,
@@ -131,14 +132,7 @@ def test_arbitration_staleness_recovery_and_bad_payloads(bridge) -> None:
         d.alive["safety"] = True
         # bad payloads: rejected, counted per reason, never a crash
         bad = client(port)
-        # zenoh's default congestion control for put (Drop) may discard a 70 kB message's
-        # fragments and the small messages queued behind it when the sending task is starved
-        # (eclipse-zenoh/zenoh#2258; a CI run lost all eight after it): this test is about what
-        # the bridge does with what arrives, so the hostile client blocks instead of dropping
-
-        def put(key: str, payload: bytes) -> None:
-            bad.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
-
+        put = blocking_put(bad)  # what arrives is what is tested: no drops on the way
         for payload in (
             b"not json",
             b"[1,2]",

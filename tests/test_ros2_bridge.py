@@ -30,7 +30,7 @@ from ros2_helpers import (
     twist,
     wait_for,
 )
-from zenoh_helpers import DEFAULTS_FULL_SEARCH, client, free_port
+from zenoh_helpers import DEFAULTS_FULL_SEARCH, blocking_put, client, free_port
 
 from rta_sdk.integrations.ros2 import messages as m
 from rta_sdk.integrations.ros2 import rmw
@@ -97,15 +97,7 @@ def test_ros2_side_drives_through_the_bridge(ros_bridge) -> None:
 
     # -- hostile and wrong input on the planner's topic: rejected, counted, nothing else ---
     bad = client(int(b.cfg.zenoh.listen[0].rsplit(":", 1)[1]))
-    # the hostile client blocks rather than drops (zenoh's default for put: a 70 kB payload
-    # and the messages queued behind it can be discarded when the sender is starved,
-    # eclipse-zenoh/zenoh#2258): the test is about what the bridge does with what arrives
-
-    def put(key: str, payload: bytes, **kw: object) -> None:
-        import zenoh
-
-        bad.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, **kw)
-
+    put = blocking_put(bad)  # what arrives is what is tested: no drops on the way
     gid = os.urandom(16)
     planner_topic = "0/planner/cmd_vel"
     put(

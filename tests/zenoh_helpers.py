@@ -5,7 +5,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -36,6 +38,18 @@ def client(
         for k, v in tls.items():
             c.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
     return zenoh.open(c)
+
+
+def blocking_put(session: zenoh.Session) -> Callable[..., None]:
+    """``session.put`` that blocks instead of dropping: zenoh's default congestion control
+    for put (Drop) may discard a 70 kB message's fragments and the small messages queued
+    behind it when the sender is starved (eclipse-zenoh/zenoh#2258; a CI run lost eight).
+    For tests about what a bridge does with what arrives."""
+
+    def put(key: str, payload: bytes, **kw: Any) -> None:
+        session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, **kw)
+
+    return put
 
 
 GREEDY = (
