@@ -220,6 +220,8 @@ class Arbiter:
         if initial is None:
             init_id = cfg.switching.initial_controller
             initial = self._ids.index(init_id) if init_id else 0
+        self._initial = initial
+        self._rules = rules
         self._switching = SwitchingRoutine(cfg.switching, initial, rules)
         self._time = _TimeLine(cfg.limits)
         self._budget_ns = int(cfg.limits.plugin_call_ms * 1e6)
@@ -341,6 +343,41 @@ class Arbiter:
         if decision.fault or decision.reason is not Reason.PLANNING:
             self._finish(ctx, decision, count_step=False)
         return self._last_advice
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new run (an episode, a new drive): the ladder back on its initial
+        controller, the time line, decision events, the handover, the envelope's way back,
+        the planner's advice and the monitor bank's state forgotten, and the planner's search
+        seeded afresh where it has a ``restart(seed)`` (the SDK's does; ``seed``: the run's
+        search seed, None: ``planning.seed``). What stays: the parts
+        (models, planner, checks), the decision records (one file across runs) and the
+        lifetime counters (:meth:`summary`; a caller wanting per-run figures takes the
+        difference). Never raises: a monitor whose reset fails is skipped and counted."""
+        cfg = self.config
+        self._switching = SwitchingRoutine(cfg.switching, self._initial, self._rules)
+        self._time = _TimeLine(cfg.limits)
+        self._events.reset()
+        if self._freshness is not None:
+            self._freshness.reset()
+        if self._bank is not None:
+            try:
+                self._bank.reset()
+            except PLUGIN_FAULTS as exc:
+                log.warning("monitor bank reset failed: %s", _describe(exc))
+                self.fault_counts["monitor-reset-failed"] += 1
+        restart = getattr(self._planner, "restart", None)
+        if callable(restart):  # optional on a planner: its search seeded afresh
+            try:
+                restart(seed)
+            except PLUGIN_FAULTS as exc:
+                log.warning("planner restart failed: %s", _describe(exc))
+                self.fault_counts["planner-restart-failed"] += 1
+        self._env_return = None
+        self._start_t = None
+        self._last_event_t = 0.0
+        self._planning = False
+        self._last_scores = ()
+        self._last_advice = None
 
     def close(self) -> None:
         """Flush and close the decision records. Idempotent; never raises."""

@@ -19,6 +19,10 @@ from .._types import PlannerAdvice, State
 
 @runtime_checkable
 class Planner(Protocol):
+    """A reverse-switch planner. Optionally it also has ``restart(seed)``, which
+    ``Arbiter.reset`` calls at a new run (an episode) so that the run searches as a new
+    planner seeded with ``seed`` would (None: its configured seed)."""
+
     def reset(self, root: State, candidates: Sequence[int]) -> None:
         """Start a new reverse decision at ``root``; ``candidates`` are controller indices."""
         ...

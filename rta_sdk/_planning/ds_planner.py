@@ -78,6 +78,8 @@ class DynamicSimplexPlanner:
         )
         self._mcts: MCTS[PlanState, int] | KernelSearch[PlanState] | None = None
         self._ahead: tuple[Segment, ...] = ()
+        self._restart = False
+        self._seed = config.planning.seed
         self._iterations = 0
         self._spent_ms = 0.0
         self._t0: float | None = None
@@ -161,7 +163,6 @@ class DynamicSimplexPlanner:
         return tau - ((t_s - self._t0) % tau)
 
     def reset(self, root: State, candidates: Sequence[int]) -> None:
-        p = self.config.planning
         ahead = self._route_ahead(root)
         remaining = (
             root.segment_remaining_m if root.segment_remaining_m is not None else ahead[0].length_m
@@ -178,24 +179,25 @@ class DynamicSimplexPlanner:
             switches=root.switches,
             t_q=self._t_q(root.t_s),
         )
-        if self._mcts is None or ahead != self._ahead:
+        if self._mcts is None or ahead != self._ahead or self._restart:
+            self._restart = False
             model = self._model(ahead)
             if self._kernel is not None and isinstance(self._mcts, KernelSearch):
-                self._mcts.retarget(model, p.seed)  # the arena and table stay
+                self._mcts.retarget(model, self._seed)  # the arena and table stay
             elif self._kernel is not None:
                 self._mcts = KernelSearch(
                     model,
                     kernel=self._kernel,
                     table=self._table,
                     params=self._search_params,
-                    seed=p.seed,
+                    seed=self._seed,
                     clock=self.clock,
                 )
             else:
                 self._mcts = MCTS(
                     model,
                     self._search_params,
-                    seed=p.seed,
+                    seed=self._seed,
                     clock=self.clock,
                     key=model.key,
                 )
@@ -204,6 +206,14 @@ class DynamicSimplexPlanner:
             self.reused += 1
         self._iterations = 0
         self._spent_ms = 0.0
+
+    def restart(self, seed: int | None = None) -> None:
+        """A new run (``Arbiter.reset``): the next decision searches afresh from ``seed``
+        (None: ``planning.seed``), as the first one of a new planner would; the score table
+        (a cache of the surrogate) stays."""
+        self._restart = True
+        self._seed = self.config.planning.seed if seed is None else int(seed)
+        self._t0 = None  # the monitor clock's origin is the run's first decision
 
     @property
     def tree_size(self) -> int:
