@@ -21,6 +21,7 @@ from collections import Counter, deque
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+from ._errors import PLUGIN_FAULTS
 from ._kinematics import EgoState, TrackedObject
 from ._types import Decision, Observation, Reason, Verdict
 
@@ -59,7 +60,7 @@ class AdapterLoop(ABC):
         """Compose, decide, publish. Never raises."""
         try:
             obs = self.compose(t_s)
-        except Exception as exc:  # an adapter's bug must not skip the step: fail closed
+        except PLUGIN_FAULTS as exc:  # an adapter's bug (sys.exit too) must not skip the step
             obs = f"compose: {type(exc).__name__}: {str(exc)[:200]}"
             self.errors.append(obs)
         if isinstance(obs, str):
@@ -68,14 +69,14 @@ class AdapterLoop(ABC):
             try:
                 samples = self.samples()
                 d = self.arbiter.step(obs) if samples is None else self.arbiter.step(obs, samples)
-            except Exception as exc:  # step() never raises; if it ever did: fail closed
+            except PLUGIN_FAULTS as exc:  # step() never raises; if it ever did: fail closed
                 self.errors.append(f"arbiter: {type(exc).__name__}: {str(exc)[:200]}")
                 d = self.arbiter.fail_closed(Reason.INTERNAL_FAULT, repr(exc)[:200], t_s=t_s)
         self.decision = d
         self.loop_counts["steps"] += 1
         try:
             self.publish(d)
-        except Exception as exc:  # a closed session, a full bus: counted, never raised
+        except PLUGIN_FAULTS as exc:  # a closed session, a full bus: counted, never raised
             self.loop_counts["publish-failed"] += 1
             self.errors.append(f"publish: {type(exc).__name__}: {str(exc)[:200]}")
         return d
