@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -193,6 +193,20 @@ class EpisodeResult:
         d["segment_speeds_mps"] = ";".join(f"{x:.3f}" for x in self.segment_speeds_mps)
         d["segment_families"] = ";".join(self.segment_families)
         return d
+
+
+@dataclass(frozen=True, slots=True)
+class Pending:
+    """A step sensed and waiting for its decision: what the control stage works on."""
+
+    k: int  # the segment's index
+    seg: SegmentSpec
+    world: SegmentWorld
+    weather: Weather
+    image: np.ndarray | None  # None: the camera dropped the frame
+    run: _Run
+    res: EpisodeResult
+    t: float
 
 
 @dataclass(slots=True)
@@ -399,6 +413,23 @@ class Episode:
         step by step (:meth:`_drive_segment`: :meth:`_sense`, :meth:`_observe`, the
         arbiter and the controller in charge, the world's step); :meth:`_finish` turns what
         happened into the result."""
+        steps = self.steps(on_step)
+        try:
+            p = next(steps)
+            while True:
+                obs = self._observe(p.k, p.seg, p.world, p.weather, p.image, p.run)
+                p = steps.send(self._control(obs, p.world, p.image, p.t, p.res))
+        except StopIteration as done:
+            result: EpisodeResult = done.value
+            return result
+
+    def steps(self, on_step: Callable[[Frame], None] | None = None
+              ) -> Generator[Pending, tuple[Decision | None, Command], EpisodeResult]:
+        """The episode as a generator, for a loop that is driven from outside (the
+        Gymnasium environment, :mod:`.gym_env`): it yields each step's :class:`Pending`
+        (sensed, not yet decided) and takes the step's decision (None where it is made
+        elsewhere) and command; it returns the result. :meth:`run` drives it with the
+        episode's own arbiter."""
         spec = self.spec
         res = EpisodeResult(spec.config, self.route.name, spec.fault, spec.seed)
         res.route_length_m = float(sum(s.length_m for s in self.config.route))
@@ -417,7 +448,7 @@ class Episode:
             seg_t0 = run.t
             if k == 0:
                 self._prime(world)
-            self._drive_segment(k, seg, world, run, res, on_step)
+            yield from self._drive_segment(k, seg, world, run, res, on_step)
             res.distance_m += world.progress_m
             dur = max(run.t - seg_t0, 1e-9)
             res.segment_speeds_mps.append(world.progress_m / dur)
@@ -432,7 +463,8 @@ class Episode:
         return res
 
     def _drive_segment(self, k: int, seg: SegmentSpec, world: SegmentWorld, run: _Run,
-                       res: EpisodeResult, on_step: Callable[[Frame], None] | None) -> None:
+                       res: EpisodeResult, on_step: Callable[[Frame], None] | None
+                       ) -> Generator[Pending, tuple[Decision | None, Command], None]:
         while not world.done:
             if world.time_s > self.spec.max_segment_s:
                 res.timeout = True
@@ -442,16 +474,16 @@ class Episode:
             self.faults.step(t, DT_S, int(world.labels["road_type"]), w)
             active = self.faults.active(t)
             image = self._sense(world, w, active, run, res)
-            obs = self._observe(k, seg, world, w, image, run)
-            d, cmd = self._control(obs, world, image, t, res)
-            if d.controller == PERFORMANT:
-                run.learned_steps += 1
-            res.last_controller = d.controller
+            d, cmd = yield Pending(k, seg, world, w, image, run, res, t)
+            if d is not None:
+                if d.controller == PERFORMANT:
+                    run.learned_steps += 1
+                res.last_controller = d.controller
             world.ego.apply(cmd.accel_mps2, cmd.lane_change)
             world.step(DT_S)
             run.t = t = t + DT_S
             res.steps += 1
-            if on_step is not None or self.record_frames:
+            if d is not None and (on_step is not None or self.record_frames):
                 fr = Frame(t, k, world, image, d, dict(run.verdicts), w,
                            tuple(f.kind for f in active))
                 if on_step is not None:
@@ -495,9 +527,17 @@ class Episode:
             res.false_alarm_frames += int(critical)
         return image
 
+    def observe_with(self, p: Pending, lane_change: int) -> Observation:
+        """The arbiter's observation of a pending step, with the performant controller's
+        proposed lane change given (a loop driven from outside: :mod:`.gym_env`)."""
+        return self._observe(p.k, p.seg, p.world, p.weather, p.image, p.run, lane_change)
+
     def _observe(self, k: int, seg: SegmentSpec, world: SegmentWorld, w: Weather,
-                 image: np.ndarray | None, run: _Run) -> Observation:
-        """The arbiter's observation of this step (the clock set to its time)."""
+                 image: np.ndarray | None, run: _Run, lane_change: int | None = None
+                 ) -> Observation:
+        """The arbiter's observation of this step (the clock set to its time); the
+        envelope sees the policy's proposed lane change (:meth:`_propose`, or
+        ``lane_change`` where given)."""
         t = run.t
         failed = any(c is FaultClass.PERMANENT for c in run.classes.values())
         feats = dict(world.labels)
@@ -505,8 +545,11 @@ class Episode:
         feats.update(w.as_features())
         feats[CAMERA_FAILED] = 1.0 if failed else 0.0
         self.clock.set_ns(round(t * 1e9))
-        ego, objects = (scene_kinematics(world, self._propose(world, image, t))
-                        if self.config.envelope.checks else (None, None))
+        if self.config.envelope.checks:
+            lc = self._propose(world, image, t) if lane_change is None else lane_change
+            ego, objects = scene_kinematics(world, lc)
+        else:
+            ego, objects = None, None
         age_ms = (t - run.last_frame_t) * 1000.0 if math.isfinite(run.last_frame_t) else 1e9
         return Observation(
             round(t, 6),
