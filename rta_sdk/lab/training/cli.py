@@ -15,7 +15,12 @@ def add_parser(sub: Any) -> None:
     t = sub.add_parser("train", help="train surrogate and generative models, or evaluate them")
     tsub = t.add_subparsers(dest="train_command", required=True)
     s = tsub.add_parser("surrogate", help="train the surrogate models (extra: train)")
-    s.add_argument("--data", required=True, help="the authors' 17-column segment CSV")
+    s.add_argument("--data", required=True,
+                   help="the authors' 17-column segment CSV, or with --schema a table with a "
+                   "header of any environment (docs/gym.md)")
+    s.add_argument("--schema", default=None,
+                   help="the table's description (schema.json: features, controllers; the "
+                   "format `rta sim collect` writes)")
     s.add_argument("--out", default="models")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--folds", type=int, default=5)
@@ -274,6 +279,10 @@ def _cmd_all_testbed(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
     from .surrogate import train_surrogate
 
+    if args.folds < 3:  # an inner split of the training folds calibrates the collision model
+        from rta_sdk._errors import ConfigError
+
+        raise ConfigError(f"--folds: {args.folds}; at least 3")
     bar = _bar(2 * args.folds + 2, "training")
 
     def progress(msg: str) -> None:
@@ -281,13 +290,20 @@ def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
             bar.set_postfix_str(msg)
             bar.update(1)
 
+    schema = getattr(args, "schema", None)
     cmd = _command(
         "surrogate",
         ("--data", args.data),
+        *((("--schema", schema),) if schema else ()),
         ("--out", args.out),
         ("--seed", args.seed),
         ("--folds", args.folds),
     )
+    fmt = None
+    if schema:
+        from .data import TableFormat
+
+        fmt = TableFormat.load(schema)
     res = train_surrogate(
         args.data,
         args.out,
@@ -295,6 +311,7 @@ def _cmd_train(args: argparse.Namespace, command: str | None = None) -> int:
         folds=args.folds,
         command=command or cmd,
         progress=progress,
+        fmt=fmt,
     )
     if bar is not None:
         bar.close()
