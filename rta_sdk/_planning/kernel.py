@@ -42,7 +42,7 @@ from .._errors import ConfigError, PlannerError, require_extra
 from . import _kernel_src as kn
 from .ds_model import DynamicSimplexSMDP, FeatureNames, PlanState, ScoreFn, Segment
 from .generative import ParametricGenerativeModels
-from .mcts import Cancel, SearchOverrides, SearchParams, SearchResult
+from .mcts import Cancel, SearchOverrides, SearchParams, SearchResult, check_run_limits
 from .space import TemporalSpace
 from .tabular import TabularSMDP
 from .uniforms import Uniforms
@@ -878,12 +878,7 @@ class KernelSearch(Generic[S]):
         max_iterations: int | None = None,
         cancel: Cancel | None = None,
     ) -> SearchResult[int]:
-        if budget_ms is None and max_iterations is None and cancel is None:
-            raise PlannerError("search needs budget_ms, max_iterations or cancel")
-        if budget_ms is not None and not budget_ms > 0:
-            raise PlannerError(f"budget_ms: must be > 0, got {budget_ms}")
-        if max_iterations is not None and max_iterations < 1:
-            raise PlannerError(f"max_iterations: must be >= 1, got {max_iterations}")
+        check_run_limits(budget_ms, max_iterations, cancel)
         if not self._root_set:
             raise PlannerError("run() before set_root()")
         self._sync_regions()

@@ -82,6 +82,18 @@ class SearchResult(Generic[A]):
     stopped: str  # "budget" | "iterations" | "cancelled"
 
 
+def check_run_limits(budget_ms: float | None, max_iterations: int | None,
+                     cancel: object | None) -> None:
+    """What bounds one ``run`` of a search (the interpreted one and the kernel alike): a
+    budget [ms] > 0, an iteration count >= 1 or a cancel callable, at least one of them."""
+    if budget_ms is None and max_iterations is None and cancel is None:
+        raise PlannerError("search needs budget_ms, max_iterations or cancel")
+    if budget_ms is not None and not budget_ms > 0:
+        raise PlannerError(f"budget_ms: must be > 0, got {budget_ms}")
+    if max_iterations is not None and max_iterations < 1:
+        raise PlannerError(f"max_iterations: must be >= 1, got {max_iterations}")
+
+
 @dataclass(frozen=True, slots=True)
 class SearchParams:
     """The search's parameters, for the interpreted search and the kernel alike.
@@ -230,12 +242,7 @@ class MCTS(Generic[S, A]):
         max_iterations: int | None = None,
         cancel: Cancel | None = None,
     ) -> SearchResult[A]:
-        if budget_ms is None and max_iterations is None and cancel is None:
-            raise PlannerError("search needs budget_ms, max_iterations or cancel")
-        if budget_ms is not None and not budget_ms > 0:
-            raise PlannerError(f"budget_ms: must be > 0, got {budget_ms}")
-        if max_iterations is not None and max_iterations < 1:
-            raise PlannerError(f"max_iterations: must be >= 1, got {max_iterations}")
+        check_run_limits(budget_ms, max_iterations, cancel)
         root, state = self._root, self._root_state
         if root is None or state is None:
             raise PlannerError("run() before set_root()")
