@@ -155,3 +155,16 @@ def test_idm_alone_completes_the_roundabouts_where_it_stopped_in_the_ring(seed: 
     in the outer lane and a ring car drove into it. The stop is never past the entry now."""
     row = run_episode("idm", seed, "none", f"random-{seed}-roundabout")
     assert row["completed"] and not row["collision"] and not row["timeout"], row
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [40002, 40014])
+def test_idm_alone_completes_the_roundabouts_where_an_entry_lane_crosses_the_ring(
+        seed: int) -> None:
+    """IDM alone crashed on these two of the 0.2 grid's 60 roundabout routes (every fault
+    mode): an entry lane's last metres cross the outer ring lane, which the junction box did
+    not count, so a car waiting there (the ego creeping up on flickering gaps, 40002; a
+    traffic car, 40014) stood in the ring traffic's path. The box now reaches 3.5 m around
+    every ring lane, and a driver whose front is in it clears it instead of stopping there."""
+    row = run_episode("idm", seed, "none", f"random-{seed}-roundabout")
+    assert row["completed"] and not row["collision"] and not row["timeout"], row

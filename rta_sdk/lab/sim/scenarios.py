@@ -354,6 +354,30 @@ def hazard_classes() -> dict[str, Any]:
 
 
 # -- the ego's planned path ------------------------------------------------------------
+_JUNCTION_POINTS: dict[tuple[int, Any, float], np.ndarray] = {}
+
+
+def junction_points(network: Any, in_junction: Any, step_m: float = 1.0) -> np.ndarray:
+    """Points [m] every ``step_m`` along every lane of ``network`` inside a junction (cached
+    per network and predicate)."""
+    # the networks are cached for the process; a bound method's function is the predicate
+    key = (id(network), getattr(in_junction, "__func__", in_junction), step_m)
+    pts = _JUNCTION_POINTS.get(key)
+    if pts is None:
+        out: list[np.ndarray] = []
+        for a, tos in network.graph.items():
+            for b, lanes in tos.items():
+                for i, lane in enumerate(lanes):
+                    if not in_junction((a, b, i)):
+                        continue
+                    n = max(int(lane.length / step_m), 1)
+                    out.extend(lane.position(float(x), 0.0)
+                               for x in np.linspace(0.0, lane.length, n, endpoint=False))
+        pts = np.asarray(out, dtype=np.float64).reshape(-1, 2)
+        _JUNCTION_POINTS[key] = pts
+    return pts
+
+
 class EgoPath:
     """The ego's route through a segment as a polyline at 1 m spacing.
 
@@ -370,6 +394,7 @@ class EgoPath:
         lanes: Sequence[LaneIndex],
         step_m: float = 1.0,
         in_junction: Any = None,
+        box_clearance_m: float = 0.0,
     ) -> None:
         pts: list[np.ndarray] = []
         heads: list[float] = []
@@ -385,6 +410,13 @@ class EgoPath:
         self.lanes = tuple(lanes)
         self.junction = np.asarray(junction, dtype=bool)
         self.xy = np.asarray(pts, dtype=np.float64)
+        if box_clearance_m > 0.0 and in_junction is not None:
+            # the box is where the path comes within reach of a junction lane, not only its
+            # own junction lanes: an entry lane crosses the ring's outer lane before it ends
+            box = junction_points(network, in_junction, step_m)
+            if len(box):
+                d2 = ((self.xy[:, None, :] - box[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+                self.junction |= d2 < box_clearance_m**2
         self.heading = np.unwrap(np.asarray(heads, dtype=np.float64))
         d = np.r_[0.0, np.linalg.norm(np.diff(self.xy, axis=0), axis=1)]
         self.s = np.cumsum(d)
@@ -522,6 +554,13 @@ class Family(ABC):
         """Is this lane inside a junction (a roundabout ring, an intersection box)?"""
         return False
 
+    # a path point this close [m] to a junction lane's centre line is in the junction box
+    # (0: only the path's own junction lanes are)
+    box_clearance_m = 0.0
+    # a yielding driver whose front is in the box already clears the junction instead of
+    # stopping there (where the junction's own traffic does not yield to it: a ring)
+    clear_when_in_box = False
+
     def goal_margin_m(self) -> float:
         return 20.0
 
@@ -537,7 +576,8 @@ class Family(ABC):
         net = self.network(spec)
         road = self.make_road(net, rng)
         lanes, start_s = self.route(spec, rng)
-        path = EgoPath(net, lanes, in_junction=self.lane_in_junction)
+        path = EgoPath(net, lanes, in_junction=self.lane_in_junction,
+                       box_clearance_m=self.box_clearance_m)
         goal = min(start_s + spec.length_m, path.length_m - self.goal_margin_m())
         lane = net.get_lane(lanes[0])
         speed = self.entry_speed_mps if entry_speed_mps is None else float(entry_speed_mps)
@@ -582,7 +622,8 @@ class Family(ABC):
 
     def _junction_car(self, v: Any, road: Any, priority: bool) -> None:
         """Give a junction car its path (for yielding) and its right of way."""
-        v.path = EgoPath(road.network, list(v.route), in_junction=self.lane_in_junction)
+        v.path = EgoPath(road.network, list(v.route), in_junction=self.lane_in_junction,
+                         box_clearance_m=self.box_clearance_m)
         v.path.project(v.position)
         v.family = self
         v.priority = priority
@@ -789,6 +830,11 @@ class Roundabout(Family):
     speed_limit_mps = 12.0
     EXITS: ClassVar[dict[str, str]] = {"east": "exr", "north": "nxr", "west": "wxr"}
     RING = frozenset({"se", "ex", "ee", "nx", "ne", "wx", "we", "sx"})
+    # half a ring lane (2 m) and half a car (1 m), and 0.5 m: an entry lane's last metres
+    # cross the outer ring lane; a car standing there was hit by the ring traffic (IDM
+    # alone, seeds 40002 and 40014)
+    box_clearance_m = 3.5
+    clear_when_in_box = True
 
     def network(self, spec: SegmentSpec) -> Any:
         key = ("roundabout",)
@@ -1124,8 +1170,13 @@ def junction_stop(
         # before the junction the stop is never past its entry, whatever the conflict point:
         # a conflict deep in the box put the stop inside the ring's outer lane, and a ring
         # car drove into the ego standing there (IDM alone, 3 crashes in 500 new episodes)
-        entry = float(ds[int(np.argmax(in_box))])
-        stop = min(stop, entry - me.LENGTH / 2.0 - ENTRY_MARGIN_M)
+        nose_to_box = float(ds[int(np.argmax(in_box))]) - me.LENGTH / 2.0
+        if nose_to_box <= 0.0 and fam.clear_when_in_box:
+            # committed: the front is in the junction already; standing there leaves it in
+            # the path of cars that do not yield to it (IDM alone crept into a ring lane
+            # and was hit: seeds 40002 and 40014), so clear the junction instead
+            return math.inf
+        stop = min(stop, nose_to_box - ENTRY_MARGIN_M)
     if stop < 0.0 and me.speed > 3.0:
         return math.inf  # past the point of stopping: clear the junction
     return float(max(stop, 0.0))
