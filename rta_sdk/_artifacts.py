@@ -40,6 +40,13 @@ else:  # pragma: no cover
 MANIFEST = "manifest.json"
 FORMAT = "rta-sdk-models"
 ENV_MODELS_DIR = "RTA_MODELS_DIR"
+# the sha256 of each shipped model set's manifest (the manifest lists every file's sha256, so
+# this pins the whole set): a manifest edited in an installed package, a domain widened or a
+# file swapped with its new digest, is refused (tests/test_model_integrity.py checks the pins)
+SHIPPED_MANIFEST_SHA256 = {
+    "": "40e420bab2c902552482144569e23148c90321da6e599e91fbefe34ea0584ee4",
+    "highway": "e1d0310c657336384c5b0123b99499658c2e98abb52a9c57ea26f1615ba916f3",
+}
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -83,7 +90,7 @@ def single_thread_session(model: bytes | str | Path, label: str = "") -> Any:
 class ModelSet:
     """A verified view of one model set: its manifest and its files, read as bytes."""
 
-    __slots__ = ("_root", "label", "manifest")
+    __slots__ = ("_root", "label", "manifest", "manifest_sha256")
 
     def __init__(self, root: Traversable | Path, label: str | None = None) -> None:
         self._root = root
@@ -93,7 +100,9 @@ class ModelSet:
         try:
             if not mpath.is_file():
                 raise ModelLoadError(f"{where}: model manifest not found")
-            manifest = json.loads(mpath.read_text(encoding="utf-8"))
+            raw = mpath.read_bytes()
+            self.manifest_sha256 = sha256_bytes(raw)
+            manifest = json.loads(raw.decode("utf-8"))
         except ModelLoadError:
             raise
         except (OSError, ValueError) as exc:
@@ -111,7 +120,15 @@ class ModelSet:
         if env:
             return cls(Path(env))
         label = "rta_sdk/models" + (f"/{model_set}" if model_set else "")
-        return cls(shipped_models(model_set), label=f"<package {label}>")
+        ms = cls(shipped_models(model_set), label=f"<package {label}>")
+        pinned = SHIPPED_MANIFEST_SHA256.get(model_set)
+        if pinned is not None and ms.manifest_sha256 != pinned:
+            raise ModelLoadError(
+                f"{ms.label}/{MANIFEST}: sha256 {ms.manifest_sha256[:16]}... is not the "
+                f"shipped manifest's ({pinned[:16]}...): the installed package was changed; "
+                "reinstall rta-sdk, or give your own set with models_dir / $RTA_MODELS_DIR"
+            )
+        return ms
 
     def entry(self, key: str) -> Mapping[str, Any]:
         """The manifest's entry ``key`` (a table), or ModelLoadError."""

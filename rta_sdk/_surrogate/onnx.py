@@ -110,6 +110,7 @@ class OnnxSurrogate:
         n = len(feats)
         self._lo = np.asarray(dom.get("min", [-np.inf] * n), dtype=np.float64).reshape(n)
         self._hi = np.asarray(dom.get("max", [np.inf] * n), dtype=np.float64).reshape(n)
+        self._check_domain(where, feats)
         label_names = list(dom.get("scene_label_features", feats[:4]))
         self._label_cols = [feats.index(name) for name in label_names]
         self._labels = {tuple(int(v) for v in x) for x in dom.get("scene_labels_seen", [])}
@@ -121,6 +122,22 @@ class OnnxSurrogate:
         self.path = where
         self.metrics = spec.get("metrics_cv", {})
         self._names = self.schema.names
+
+    def _check_domain(self, where: str, feats: Sequence[str]) -> None:
+        """The training domain a manifest records must lie inside the schema's ranges: a
+        domain widened past them (to +-1e308, say) would switch the out-of-domain check off
+        without any model file changing (issue 30)."""
+        bad = []
+        for i, name in enumerate(feats):
+            f = self.schema[name]
+            lo, hi = float(self._lo[i]), float(self._hi[i])
+            if lo == -math.inf and hi == math.inf:
+                continue  # no domain recorded (a manifest without one): nothing to widen
+            if not (f.low <= lo <= hi <= f.high):  # NaN fails too
+                bad.append(f"{name} [{lo:g}, {hi:g}] outside the schema's [{f.low:g}, "
+                           f"{f.high:g}]")
+        if bad:
+            raise ModelLoadError(f"{where}: surrogate.domain: " + "; ".join(bad[:4]))
 
     @staticmethod
     def load(
