@@ -413,7 +413,9 @@ class Arbiter:
         return {
             "steps": self.steps,
             "active": self.active,
-            "switches": self.switch_count,
+            # lifetime, as the other counters; run_switches: omega since the last reset()
+            "switches": self.forward_switches + self.reverse_switches,
+            "run_switches": self.switch_count,
             "forward_switches": self.forward_switches,
             "reverse_switches": self.reverse_switches,
             "faults": dict(self.fault_counts),

@@ -365,3 +365,81 @@ def test_the_stable_baselines3_example_keeps_a_briefly_trained_ppo_agent_up() ->
     assert out["alone_fell"] >= 1  # 10,000 steps of PPO is not enough alone
     assert out["wrapped_fell"] == 0
     assert out["agent_share"] > 0.5  # and it still drives most of the time
+
+
+# -- found by a new user's review (Pendulum, a float32 Box) ---------------------------------
+def pendulum(performant: Any) -> DynamicSimplexWrapper:
+    from rta_sdk import Feature, FeatureKind, FeatureSchema, Scores
+
+    schema = FeatureSchema([Feature("zone", FeatureKind.STRUCTURAL, 0, 1, integer=True)])
+
+    class Calm:
+        n_controllers, digest = 2, "calm"
+
+        def score(self, f: Any) -> tuple[Any, ...]:
+            return Scores(1.0, 0.0), Scores(0.5, 0.0)
+
+    return DynamicSimplexWrapper(
+        gymnasium.make("Pendulum-v1"), performant=performant,
+        safety=lambda obs, info: np.array([-np.clip(obs[2], -2.0, 2.0)], dtype=np.float32),
+        adapter=lambda ctx: Observation(ctx.t_s, 0.0, {"zone": 0}), schema=schema,
+        surrogate=Calm(), config={**cp.CONFIG, "strategy": "greedy-simplex"}, dt_s=0.05)
+
+
+@pytest.mark.parametrize("action", [np.array([1.0]), 1.0, [1.0], np.float64(1.0)])
+def test_pair_mode_accepts_what_converts_into_a_box(action: Any) -> None:
+    env = pendulum(lambda obs, info: action)
+    env.reset(seed=0)
+    for _ in range(20):
+        _, _, _, _, info = env.step(None)
+    assert env.episode.performant_faults == 0
+    assert env.episode.steps_by_controller.get("agent", 0) == 20, info["rta"]
+
+
+@pytest.mark.parametrize(("action", "why"), [(np.array([1.0, 2.0]), "shape"),
+                                             (np.array([9.0]), "bounds"),
+                                             (np.array([np.nan]), "bounds"),
+                                             ("left", "not comparable")])
+def test_an_action_outside_a_box_is_refused_with_the_reason(action: Any, why: str) -> None:
+    env = pendulum(lambda obs, info: action)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(None)
+    assert info["rta"]["fault"] and why in info["rta"]["detail"], info["rta"]["detail"]
+
+
+class SeededAgent:
+    """A stochastic performant controller whose reset takes the episode's seed."""
+
+    def __init__(self) -> None:
+        self.rng = np.random.default_rng()
+
+    def __call__(self, obs: Any, info: Any) -> int:
+        return int(self.rng.integers(2))
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:  # Gymnasium's convention: None keeps the generator
+            self.rng = np.random.default_rng(seed)
+
+
+def test_a_controller_whose_reset_takes_a_seed_gets_the_episodes() -> None:
+    check_env(cartpole(performant=SeededAgent()), skip_render_check=True)
+    env = cartpole(performant=SeededAgent())
+    a = run(env, lambda o, i: None, seed=9)
+    assert run(env, lambda o, i: None, seed=9) == a
+
+
+def test_reset_and_step_infos_have_the_same_keys() -> None:
+    env = cartpole()
+    _, info0 = env.reset(seed=0)
+    _, _, _, _, info1 = env.step(0)
+    assert set(info0["rta"]) == set(info1["rta"])
+
+
+def test_the_summary_counts_switches_over_the_lifetime_and_the_run() -> None:
+    env = cartpole()
+    a = run(env, cp.random_agent(3), seed=3)
+    b = run(env, cp.random_agent(4), seed=4)
+    s = env.summary()
+    both = sum(r["switched"] for r in a) + sum(r["switched"] for r in b)
+    assert s["switches"] == s["forward_switches"] + s["reverse_switches"] == both
+    assert s["run_switches"] == sum(r["switched"] for r in b)

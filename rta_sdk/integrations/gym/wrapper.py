@@ -35,12 +35,15 @@ monotonic clock, as in a vehicle; a :class:`~rta_sdk.ManualClock` given is drive
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, SupportsFloat
+
+import numpy as np
 
 from rta_sdk import (
     Arbiter,
@@ -309,7 +312,7 @@ class DynamicSimplexWrapper(gymnasium.Wrapper[Any, Any, Any, Any],
         (a new run, :meth:`rta_sdk.Arbiter.reset`; its planner's search seeded with
         ``seed``, None: ``planning.seed``)."""
         for ctl in (self.safety, self.performant):
-            _reset(ctl)  # first: an environment may feed them while it starts
+            _reset(ctl, seed)  # first: an environment may feed them while it starts
         obs, info = self.env.reset(seed=seed, options=options)
         self.arbiter.reset(seed)
         self._tally = _Tally()
@@ -321,7 +324,10 @@ class DynamicSimplexWrapper(gymnasium.Wrapper[Any, Any, Any, Any],
         self._in_charge, self._performant_running = "", True
         self.decision = None
         info = dict(info)
-        info["rta"] = {"controller": self.arbiter.active, "episode": self.episode.as_dict()}
+        info["rta"] = {  # the keys of a step's, so that vector environments see one layout
+            "t_s": None, "controller": self.arbiter.active, "reason": None, "events": [],
+            "switched": False, "switch_kind": None, "shadow": None, "fault": False,
+            "detail": "", "substituted": False, "episode": self.episode.as_dict()}
         return obs, info
 
     def step(self, action: Action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -380,13 +386,10 @@ class DynamicSimplexWrapper(gymnasium.Wrapper[Any, Any, Any, Any],
             return None, f"performant controller raised {type(exc).__name__}: {exc}"[:300]
         if not self.check_actions:
             return act, ""
-        try:
-            ok = bool(self.action_space.contains(act))
-        except Exception:
-            ok = False
-        if not ok:
-            return None, f"performant controller's action {act!r:.80} is outside the action space"
-        return act, ""
+        conformed, why = _conform(self.action_space, act)
+        if why:
+            return None, f"performant controller's action {act!r:.80}: {why}"
+        return conformed, ""
 
     def _track_performant(self, d: Decision) -> None:
         """Pair mode: a performant controller that stops driving and is not warming up in
@@ -424,7 +427,38 @@ class DynamicSimplexWrapper(gymnasium.Wrapper[Any, Any, Any, Any],
         }
 
 
-def _reset(controller: object) -> None:
+def _reset(controller: object, seed: int | None = None) -> None:
+    """``controller.reset(seed=seed)`` where its reset takes a seed (the episode's, so that a
+    stochastic controller repeats with it), else ``reset()``; nothing without a reset."""
     reset = getattr(controller, "reset", None)
-    if callable(reset):
+    if not callable(reset):
+        return
+    try:
+        takes_seed = "seed" in inspect.signature(reset).parameters
+    except (TypeError, ValueError):
+        takes_seed = False
+    if takes_seed:
+        reset(seed=seed)
+    else:
         reset()
+
+
+def _conform(space: gymnasium.spaces.Space[Any], action: Any) -> tuple[Any, str]:
+    """``action`` as the environment gets it, and why it is not in ``space`` ("" if it is).
+    A Box takes what converts to its dtype and shape (float64 arrays, Python floats and
+    lists for a float32 Box; Gymnasium's own check refuses them), converted."""
+    try:
+        if space.contains(action):
+            return action, ""
+        if isinstance(space, gymnasium.spaces.Box):
+            a = np.asarray(action, dtype=space.dtype)
+            if a.size != int(np.prod(space.shape)):
+                return None, f"shape {np.shape(action)}, the action space's is {space.shape}"
+            a = a.reshape(space.shape)
+            if space.contains(a):
+                return a, ""
+            return None, (f"outside the bounds [{space.low.min():g}, {space.high.max():g}] "
+                          "or not finite")
+        return None, f"not in {space}"
+    except Exception as exc:
+        return None, f"not comparable with {space} ({type(exc).__name__})"
