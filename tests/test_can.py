@@ -17,9 +17,7 @@ pytest.importorskip("cantools")
 from rta_sdk import ConfigError  # noqa: E402
 from rta_sdk._cli import main  # noqa: E402
 from rta_sdk._records import read_records  # noqa: E402
-from rta_sdk.integrations.can.checks import honda_checksum  # noqa: E402
 from rta_sdk.integrations.can.dbc import load_dbc  # noqa: E402
-from rta_sdk.integrations.can.decode import toyota_checksum  # noqa: E402
 from rta_sdk.integrations.can.mapping import load_map, resolve  # noqa: E402
 from rta_sdk.integrations.can.replay import replay  # noqa: E402
 
@@ -39,151 +37,20 @@ def has_asammdf() -> bool:
     return True
 
 
-# -- Toyota: SPEED (0xB4, DBC, checksummed) and four wheel speeds (0xB0 / 0xB2, raw) --------
-def speed_frame(t: float, kmh: float, good: bool = True) -> can.Message:
-    raw = round(kmh / 0.01)
-    data = bytearray(8)
-    data[5], data[6] = raw >> 8, raw & 0xFF
-    data[4] = 0x34
-    data[7] = toyota_checksum(0xB4, bytes(data)) if good else 0x00
-    return can.Message(timestamp=t, arbitration_id=0xB4, data=bytes(data), is_extended_id=False)
+# the synthetic Toyota and Honda drives are the package's sample builders (shared by the
+# other test_can_* files and the benchmarks through these names)
+from rta_sdk.integrations.can.samples import (  # noqa: E402, F401  (re-exported)
+    honda_data,
+    honda_drive,
+    speed_frame,
+    wheel_frame,
+    write_log,
+)
+from rta_sdk.integrations.can.samples import toyota_drive as drive  # noqa: E402
 
 
-def wheel_frame(t: float, fid: int, kmh: float) -> can.Message:
-    raw = round(kmh / 0.01).to_bytes(2, "big")
-    return can.Message(
-        timestamp=t, arbitration_id=fid, data=raw + raw + b"\x11\x00", is_extended_id=False
-    )
-
-
-def drive(
-    n: int = 400,
-    t0: float = 1_600_000_000.0,
-    stop_speed_at: float | None = None,
-    bad_checksums: int = 0,
-    kmh=None,
-):
-    msgs = []
-    for i in range(n):
-        t = t0 + i * 0.01
-        v = min(40.0, i * 0.2) if kmh is None else kmh(i * 0.01)
-        if stop_speed_at is None or i * 0.01 < stop_speed_at:
-            msgs.append(speed_frame(t, v, good=i >= bad_checksums))
-        msgs.append(wheel_frame(t + 0.001, 0xB0, v))
-        msgs.append(wheel_frame(t + 0.002, 0xB2, v))
-        if i % 10 == 0:
-            msgs.append(
-                can.Message(
-                    timestamp=t + 0.003, arbitration_id=0x7FF, data=b"\x01", is_extended_id=False
-                )
-            )
-    return msgs
-
-
-def write_log(path: Path, msgs) -> Path:
-    with can.Logger(str(path)) as w:
-        for m in msgs:
-            w.on_message_received(m)
-    return path
-
-
-# -- Honda: ENGINE_DATA 100 Hz, WHEEL_SPEEDS 50 Hz, CAR_SPEED 10 Hz (honda checksums) ------
 def honda_db():
     return load_dbc(HONDA_DBC)[0]
-
-
-def honda_data(db, name: str, values: dict, counter: int | None = None) -> bytes:
-    msg = db.get_message_by_name(name)
-    vals = {s.name: 0 for s in msg.signals}
-    vals.update(values)
-    if counter is not None:
-        vals["COUNTER"] = counter
-    data = bytearray(msg.encode(vals, scaling=True, strict=False))
-    data[-1] = (data[-1] & 0xF0) | honda_checksum(msg.frame_id, bytes(data))
-    return bytes(data)
-
-
-def honda_drive(
-    db,
-    seconds: float = 10.0,
-    *,
-    kmh=lambda t: min(60.0, 10.0 * t),
-    t0: float = 1_600_000_000.0,
-    wheel_rl=None,
-    gap: tuple[float, float] | None = None,
-    background: int = 20,
-    commands: bool = True,
-    repeat_counter: bool = False,
-):
-    """A synthetic Honda drive: ``kmh(t)`` on every source, ``wheel_rl(t, v)`` to fault
-    that wheel, ``gap`` = (from, to) [s] without any frame, ``background`` ids not in the
-    map at 50 Hz, both controllers' command frames at 100 Hz."""
-    msgs = []
-    n = round(seconds * 100)
-    for i in range(n):
-        t = i * 0.01
-        if gap is not None and gap[0] <= t < gap[1]:
-            continue
-        v = kmh(t)
-        ts = t0 + t
-        c = 0 if repeat_counter else i % 4
-        msgs.append(
-            can.Message(
-                timestamp=ts,
-                arbitration_id=0x158,
-                data=honda_data(db, "ENGINE_DATA", {"XMISSION_SPEED": v}, c),
-                is_extended_id=False,
-            )
-        )
-        if i % 2 == 0:
-            rl = v if wheel_rl is None else wheel_rl(t, v)
-            msgs.append(
-                can.Message(
-                    timestamp=ts + 0.0005,
-                    arbitration_id=0x1D0,
-                    data=honda_data(
-                        db,
-                        "WHEEL_SPEEDS",
-                        {
-                            "WHEEL_SPEED_FL": v,
-                            "WHEEL_SPEED_FR": v,
-                            "WHEEL_SPEED_RL": rl,
-                            "WHEEL_SPEED_RR": v,
-                        },
-                    ),
-                    is_extended_id=False,
-                )
-            )
-        if i % 10 == 0:
-            msgs.append(
-                can.Message(
-                    timestamp=ts + 0.001,
-                    arbitration_id=0x309,
-                    data=honda_data(db, "CAR_SPEED", {"CAR_SPEED": v}, (i // 10) % 4),
-                    is_extended_id=False,
-                )
-            )
-        if commands:
-            for fid, b in ((0xE4, 1), (0xE5, 2)):
-                msgs.append(
-                    can.Message(
-                        timestamp=ts + 0.002,
-                        arbitration_id=fid,
-                        data=bytes([b, i & 0xFF, 0, 0, 0]),
-                        is_extended_id=False,
-                    )
-                )
-        if i % 2 == 1:
-            for k in range(background):
-                msgs.append(
-                    can.Message(
-                        timestamp=ts + 0.003 + k * 1e-5,
-                        arbitration_id=0x400 + k,
-                        data=bytes([(i * 7 + k) & 0xFF] * 8),
-                        is_extended_id=False,
-                    )
-                )
-    return msgs
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,8 @@ def add_parser(sub: Any) -> None:
         "through the arbiter. Exit codes: 0 clean, 1 replayed with problems in the data, "
         "2 usage or input error.",
     )
-    p.add_argument("log", nargs="+", help="a log; several logs, folders or globs: fleet replay")
+    p.add_argument("log", nargs="+", help="a log; several logs, folders or globs: fleet replay; "
+                   "sample:toyota_speed or sample:honda_speed: a shipped sample drive")
     p.add_argument("--dbc", default=None, help="DBC file (default: the map's)")
     p.add_argument(
         "--map",
@@ -105,6 +106,19 @@ def _python_can_without_mf4(log: str) -> Iterator[None]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .samples import SAMPLE_PREFIX, sample_path
+
+    with contextlib.ExitStack() as stack:
+        try:
+            args.log = [stack.enter_context(sample_path(x)) if x.startswith(SAMPLE_PREFIX)
+                        else x for x in args.log]
+        except ValueError as exc:
+            _err(str(exc))
+            return 2
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from rta_sdk import ConfigError, RtaError, load_config
 
     from .fleet import expand_logs
