@@ -225,3 +225,53 @@ def test_bootstrap_and_paired_tests() -> None:
     assert lo < float(np.median(ds) / np.median(perf)) < hi and hi - lo < 0.2
     assert rp._ratio_ci(ds, perf) == (lo, hi)
     assert rp._ratio_ci([2.0, 2.0], [1.0]) == (2.0, 2.0)
+
+
+def _fake_episode(calls: list[Any]) -> Any:
+    """Stands in for a testbed episode (the subject here is keeping and resuming rows)."""
+
+    def one(task: Any) -> dict[str, Any]:
+        calls.append(task)
+        return {**dict(task.tags), "config": task.config, "route": task.route,
+                "fault": task.fault, "seed": task.seed, "completed": True,
+                "travel_time_s": 1.0 + task.seed}
+
+    return one
+
+
+def test_an_interrupted_run_keeps_its_rows_and_resumes(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from rta_sdk.lab.sim import grid
+    from rta_sdk.lab.sim.study import PARTIAL, run_study
+
+    calls: list[Any] = []
+    monkeypatch.setattr(grid, "_one", _fake_episode(calls))
+    plan = StudyPlan(parts=("main",), seeds=2, families=("highway",), faults=("none",))
+    tasks = study_tasks(plan)
+    seen: list[int] = []
+
+    def stop_after_five(k: int) -> None:
+        seen.append(k)
+        if len(seen) == 5:
+            raise KeyboardInterrupt  # Ctrl-C during the sixth episode
+
+    with pytest.raises(KeyboardInterrupt):
+        run_study(tmp_path, plan, executor=InlineExecutor(), progress=stop_after_five)
+    assert not (tmp_path / "episodes.csv").exists()
+    lines = (tmp_path / PARTIAL).read_text().splitlines()
+    assert len(lines) == 1 + 5  # the plan, then a row per finished episode
+    # a kill in the middle of writing the fifth row
+    (tmp_path / PARTIAL).write_text("\n".join(lines)[:-10])
+    calls.clear()
+    run_study(tmp_path, plan, executor=InlineExecutor())
+    assert len(calls) == len(tasks) - 4  # four rows kept; the cut one runs again
+    rows = list(csv.DictReader((tmp_path / "episodes.csv").open()))
+    assert [(r["config"], int(r["seed"])) for r in rows] == [(t.config, t.seed) for t in tasks]
+    assert not (tmp_path / PARTIAL).exists()
+    # another plan in the same folder does not take the old rows: they are set aside
+    (tmp_path / PARTIAL).write_text(lines[0] + "\n" + lines[1] + "\n")
+    other = StudyPlan(parts=("main",), seeds=1, families=("merge",), faults=("none",))
+    calls.clear()
+    run_study(tmp_path, other, executor=InlineExecutor())
+    assert len(calls) == len(study_tasks(other))
+    assert (tmp_path / (PARTIAL + ".old")).is_file()

@@ -58,12 +58,20 @@ def run_grid(
     *,
     executor: Executor | None = None,
     failures: list[dict[str, Any]] | None = None,
+    on_row: Callable[[GridTask, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """One row per episode, in task order. ``executor`` (default: ``workers`` local
     processes) runs them. An episode that failed on every attempt goes to ``failures`` (its
     task, error and attempts) when a list is given; without one, any failure raises
-    :class:`RuntimeError` once the grid is done."""
-    return run_tasks(_one, tasks, workers, progress, executor=executor, failures=failures)
+    :class:`RuntimeError` once the grid is done. ``on_row(task, row)`` is called as each
+    episode finishes (to keep rows as they come)."""
+    return run_tasks(_one, tasks, workers, progress, executor=executor, failures=failures,
+                     on_row=on_row)
+
+
+def task_key(task: Any) -> str:
+    """A task's identity across runs (a resumed run skips the tasks it already has)."""
+    return json.dumps(dataclasses.asdict(task), sort_keys=True, default=str)
 
 
 
@@ -75,6 +83,7 @@ def run_tasks(
     *,
     executor: Executor | None = None,
     failures: list[dict[str, Any]] | None = None,
+    on_row: Callable[[Any, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """``fn`` over ``tasks`` on ``executor`` (the testbed's campaigns share this)."""
     ex = executor if executor is not None else make_executor("local", max(1, workers))
@@ -83,6 +92,8 @@ def run_tasks(
     for r in ex.run(fn, tasks):
         if r.ok and r.value is not None:
             out.append(r.value)
+            if on_row is not None:
+                on_row(r.task, r.value)
         else:
             lost.append({**dataclasses.asdict(r.task), "error": r.error, "attempts": r.attempts})
         if progress:

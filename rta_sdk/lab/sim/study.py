@@ -32,7 +32,7 @@ from typing import Any
 from rta_sdk._errors import ConfigError
 from rta_sdk.lab.campaigns import Executor
 
-from .grid import GridTask, run_grid, write_failures, write_rows
+from .grid import GridTask, run_grid, task_key, write_failures, write_rows
 from .routes import FAMILY_NAMES
 
 PARTS = ("main", "ablation", "sensitivity", "planner")
@@ -162,16 +162,39 @@ def run_study(
 ) -> dict[str, Any]:
     """Run the plan's episodes into ``out_dir``: ``episodes.csv`` (one row per episode, in
     task order), ``study.json`` (the plan, the executor, wall time, load average) and
-    ``failures.json`` when an episode failed on every attempt. Returns the study record."""
+    ``failures.json`` when an episode failed on every attempt. Returns the study record.
+
+    Rows are kept in ``episodes.partial.jsonl`` as episodes finish: a run that is stopped
+    loses only the episodes under way, and running the same plan into the same folder again
+    resumes (the file goes once every episode is in ``episodes.csv``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tasks = study_tasks(plan)
     failures: list[dict[str, Any]] = []
     load0 = _load()
     t0 = time.perf_counter()
-    rows = run_grid(tasks, workers, progress, executor=executor, failures=failures)
+    done = _resume(out / PARTIAL, plan)
+    todo = [t for t in tasks if task_key(t) not in done]
+    if done and progress:
+        progress(len(tasks) - len(todo))
+    with open(out / PARTIAL, "a", encoding="utf-8") as keep:
+        if not done:
+            keep.write(json.dumps({"plan": plan.to_dict()}) + "\n")
+        elif keep.tell() and not (out / PARTIAL).read_bytes().endswith(b"\n"):
+            keep.write("\n")  # after the line the interruption cut
+        keep.flush()
+
+        def on_row(task: GridTask, row: dict[str, Any]) -> None:
+            done[task_key(task)] = row
+            keep.write(json.dumps({"task": task_key(task), "row": row}) + "\n")
+            keep.flush()
+
+        run_grid(todo, workers, progress, executor=executor, failures=failures, on_row=on_row)
+    rows = [done[k] for k in map(task_key, tasks) if k in done]  # task order
     wall = time.perf_counter() - t0
     write_rows(out / "episodes.csv", rows)
+    if not failures:
+        (out / PARTIAL).unlink()
     write_failures(out / "failures.json", failures)
     ex = executor.name if executor is not None else "local"
     nworkers = executor.workers if executor is not None else workers
@@ -189,6 +212,33 @@ def run_study(
     }
     (out / "study.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record
+
+
+PARTIAL = "episodes.partial.jsonl"  # rows as episodes finish; a rerun resumes from it
+
+
+def _resume(path: Path, plan: StudyPlan) -> dict[str, dict[str, Any]]:
+    """The rows an interrupted run of the same plan left in ``path`` (by task key); a file of
+    another plan is set aside (renamed ``.old``), a line cut by the interruption ignored."""
+    if not path.is_file():
+        return {}
+    rows: dict[str, dict[str, Any]] = {}
+    with open(path, encoding="utf-8") as fh:
+        lines = fh.read().splitlines()
+    try:
+        same = json.loads(lines[0]).get("plan") == json.loads(json.dumps(plan.to_dict()))
+    except (IndexError, ValueError, AttributeError):
+        same = False
+    if not same:
+        path.replace(path.with_name(path.name + ".old"))
+        return {}
+    for line in lines[1:]:
+        try:
+            rec = json.loads(line)
+            rows[str(rec["task"])] = dict(rec["row"])
+        except (ValueError, KeyError, TypeError):
+            continue  # the line the interruption cut
+    return rows
 
 
 def _load() -> list[float]:
