@@ -63,3 +63,15 @@ def test_an_unknown_sample_is_a_one_line_error(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "no such sample; the samples: sample:toyota_speed, sample:honda_speed" in r.stderr
+
+
+@pytest.mark.parametrize(("name", "hint"), [
+    ("toyota_sped", "did you mean the shipped map 'toyota_speed'?"),
+    ("bmw", "the shipped maps: honda_speed, toyota_speed")])
+def test_a_mistyped_map_name_says_what_is_shipped(name: str, hint: str) -> None:
+    from rta_sdk import ConfigError
+    from rta_sdk.integrations.can.mapping import load_map
+
+    with pytest.raises(ConfigError) as e:
+        load_map(name)
+    assert hint in str(e.value)

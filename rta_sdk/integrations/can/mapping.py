@@ -222,7 +222,15 @@ def _map_text(path: str | Path | Traversable) -> tuple[str, str, str]:
         except UnicodeDecodeError as exc:
             raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from exc
         except OSError as exc:
-            raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
+            hint = ""
+            if isinstance(path, str) and not p.suffix and p.parent == Path("."):
+                # a bare name: a shipped map's, mistyped?
+                import difflib
+
+                close = difflib.get_close_matches(path, sorted(SHIPPED), n=1)
+                hint = (f"; did you mean the shipped map {close[0]!r}?" if close else
+                        f"; the shipped maps: {', '.join(sorted(SHIPPED))}")
+            raise ConfigError(f"{p}: cannot read ({exc.strerror or exc}){hint}") from exc
         return str(p), str(p.parent), text
     return str(path), f"{_RESOURCE}data", path.read_text("utf-8")
 
