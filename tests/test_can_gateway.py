@@ -239,3 +239,25 @@ def test_run_and_close_leave_no_thread(rig, smap, db) -> None:
         gw.poll()
     gw.close()
     assert not gw.running and gw.error is None
+
+
+def test_the_virtual_bus_quick_start_runs_as_documented() -> None:
+    """examples/can_gateway_virtual.py (docs/can.md): stale at start -> the safety
+    controller's frames; handed back; the silent second -> safety again; handed back."""
+    import runpy
+    from pathlib import Path
+
+    ns = runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples"
+                            / "can_gateway_virtual.py"))
+    per_second = ns["main"]()
+
+    def share(a: int, b: int, who: str) -> float:
+        got = sum(per_second[s][who] for s in range(a, b))
+        total = sum(sum(per_second[s].values()) for s in range(a, b))
+        return got / max(total, 1)
+
+    assert share(0, 1, "safety") > 0.9  # nothing decoded yet: stale, fail closed
+    assert share(2, 4, "performant") > 0.9  # handed back after the warm-up
+    assert share(4, 6, "safety") > 0.5  # the SPEED message's silent second
+    assert share(7, 8, "performant") > 0.9  # and back
+    assert sum(sum(c.values()) for c in per_second) > 300  # every step forwarded one of them
