@@ -20,7 +20,7 @@ from collections import Counter
 
 import can
 
-from rta_sdk import Arbiter
+from rta_sdk import Arbiter, config_from_mapping
 from rta_sdk.integrations.can.dbc import load_dbc
 from rta_sdk.integrations.can.gateway import CanGateway
 from rta_sdk.integrations.can.mapping import arbiter_config, load_map, resolve
@@ -28,6 +28,10 @@ from rta_sdk.integrations.can.samples import speed_frame, wheel_frame
 
 IDS = {0x2E4: "performant", 0x2E5: "safety"}
 KMH = 30.0  # below the default handover speed (10 m/s): the arbiter may hand back
+# the myopic reverse switch: the same hand-back every run (the default, dynamic-simplex, asks
+# the planner within a budget of host time, and on a busy host it sometimes keeps the safety
+# controller a while longer)
+CONFIG = config_from_mapping({"strategy": "greedy-simplex"})
 
 
 def vehicle(bus: can.BusABC, seconds: float, silent: tuple[float, float]) -> None:
@@ -56,7 +60,7 @@ def main(seconds: float = 8.0, silent: tuple[float, float] = (4.0, 5.0)) -> list
           can.Bus(interface="virtual", channel=channel + "-in") as gw_in,
           can.Bus(interface="virtual", channel=channel + "-out") as gw_out,
           can.Bus(interface="virtual", channel=channel + "-out") as actuators,
-          CanGateway(smap, db, Arbiter(arbiter_config(smap)), gw_in, gw_out) as gw):
+          CanGateway(smap, db, Arbiter(arbiter_config(smap, CONFIG)), gw_in, gw_out) as gw):
         gw.run()  # serves in its own thread until the with-block ends
         t0 = time.monotonic()
         sender = threading.Thread(target=vehicle, args=(car, seconds, silent), daemon=True)
