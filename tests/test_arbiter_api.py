@@ -101,6 +101,7 @@ def test_summary_counts_steps_switches_faults_and_reasons() -> None:
         "steps": 2,
         "active": "safety",
         "switches": 1,
+        "run_switches": 1,
         "forward_switches": 1,
         "reverse_switches": 0,
         "faults": {"invalid-observation": 1},
