@@ -182,17 +182,26 @@ def testbed_adapter(ctx: StepContext) -> Observation:
     return env.arbiter_observation(lc)
 
 
-class LearnedController:
-    """The testbed's learned ONNX policy as the wrapper's performant controller (it reads
-    the frame and the scene from the environment, as the testbed's loop does)."""
+class _TestbedController:
+    """A controller of the testbed's, reading the pending step of the wrapped environment."""
 
     def __init__(self, env: gymnasium.Env[Any, Any]) -> None:
         self.env = env
 
-    def __call__(self, obs: Any, info: Mapping[str, Any]) -> dict[str, Any]:
+    def _step(self) -> tuple[Pending, Episode]:
         env = _testbed(self.env)
         p, ep = env.pending, env.episode
-        assert p is not None and ep is not None
+        if p is None or ep is None:
+            raise RuntimeError("no step pending: call reset()")
+        return p, ep
+
+
+class LearnedController(_TestbedController):
+    """The testbed's learned ONNX policy as the wrapper's performant controller (it reads
+    the frame and the scene from the environment, as the testbed's loop does)."""
+
+    def __call__(self, obs: Any, info: Mapping[str, Any]) -> dict[str, Any]:
+        p, ep = self._step()
         ep.policy.history.push(p.image)
         return command_action(ep.policy.command(p.world, p.t))
 
@@ -202,23 +211,16 @@ class LearnedController:
             env.episode.policy.reset()
 
 
-class IdmController:
+class IdmController(_TestbedController):
     """The testbed's IDM and its rules as the wrapper's safety controller."""
 
-    def __init__(self, env: gymnasium.Env[Any, Any]) -> None:
-        self.env = env
-
     def __call__(self, obs: Any, info: Mapping[str, Any]) -> dict[str, Any]:
-        env = _testbed(self.env)
-        p, ep = env.pending, env.episode
-        assert p is not None and ep is not None
+        p, ep = self._step()
         return command_action(ep.safety.command(p.world))
 
     def respond(self, action: Any, act: ControlAction, ctx: StepContext) -> dict[str, Any]:
         """The decision's control action on IDM's command, as the testbed applies it."""
-        env = _testbed(self.env)
-        p, ep = env.pending, env.episode
-        assert p is not None and ep is not None
+        p, ep = self._step()
         cmd = Episode._apply_action(p.world, action_command(action), act, p.res,
                                     ep.safety.last_stop_m)
         return command_action(cmd)
