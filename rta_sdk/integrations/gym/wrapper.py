@@ -54,6 +54,7 @@ from rta_sdk import (
     Observation,
     Reason,
     RtaConfig,
+    SwitchKind,
     config_from_mapping,
     load_config,
 )
@@ -132,7 +133,7 @@ class _Tally:
         self.steps += 1
         self.by_controller[d.controller] += 1
         if d.switched and d.switch_kind is not None:
-            if d.switch_kind.value == "forward":
+            if d.switch_kind is SwitchKind.FORWARD:
                 self.forward += 1
             else:
                 self.reverse += 1

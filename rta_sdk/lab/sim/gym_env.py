@@ -16,7 +16,6 @@ and with the testbed's configuration: the same seed gives the same episode as
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -232,18 +231,13 @@ def make_testbed_wrapper(config: str = "DS", fault: str = "none", route: str = "
     """The testbed's learned policy and IDM around :class:`TestbedEnv` with the testbed's
     arbiter configuration for ``config`` (module docstring). Reset it with the episode's
     seed: the planner's search is seeded with it, as in the testbed."""
-    from rta_sdk._config import config_from_mapping
     from rta_sdk._planning.ds_planner import DynamicSimplexPlanner
 
-    from .schema import highway_schema
-    from .testbed import episode_config_mapping, route_config
 
     env = TestbedEnv(config, fault, route, models_dir=models_dir, **env_kwargs)
     spec = EpisodeSpec(config=config, fault=fault, route=route)
-    probe = _EnvEpisode(spec, env.models)  # the route and its segments, as the testbed
-    schema = highway_schema()
-    cfg = dataclasses.replace(config_from_mapping(episode_config_mapping(spec), schema),
-                              route=route_config(probe.route))
+    probe = _EnvEpisode(spec, env.models)  # the episode's own configuration and schema
+    schema, cfg = probe.schema, probe.config
     fixed = cfg.strategy in ("performant-only", "safety-only")
     surrogate = None if fixed else env.models.surrogate
     clock = ManualClock()
