@@ -1073,12 +1073,18 @@ ENTRY_MARGIN_M = 3.0  # a yielding car's front stays this far before the junctio
 TRAFFIC_GAP = JunctionGap(horizon_s=4.0, window_s=1.5, radius_m=5.0, accel_mps2=2.0)
 
 
+STOP_TAU_S = 0.25  # [s] time constant of the final stop at a line (speed / tau below 0.5 m/s)
+
+
 def idm_stop_accel(v: float, v0: float, gap_m: float, a: float, b: float, time_gap_s: float,
                    max_brake_mps2: float) -> float:
     """IDM towards a standing obstacle ``gap_m`` ahead (a stop line before a conflict):
     a (1 - (v/v0)^4 - (s*/s)^2), s* = s0 + v T / 2 + v^2 / (2 sqrt(a b))."""
     if gap_m <= 0.5:
-        return -max_brake_mps2 if v > 0.5 else 0.0
+        # at the line: stop, also from a creep (returning 0 below 0.5 m/s let a car roll on at
+        # 0.3 m/s past its stop line into a ring, where it was hit: DS, roundabout 40004);
+        # proportional below 0.5 m/s so that a step never reverses the car
+        return -max_brake_mps2 if v > 0.5 else -min(max_brake_mps2, max(v, 0.0) / STOP_TAU_S)
     s_star = 2.0 + v * time_gap_s * 0.5 + v * v / (2.0 * math.sqrt(a * b))
     free = 1.0 - (max(v, 0.0) / max(v0, 0.1)) ** 4
     return a * (free - (s_star / gap_m) ** 2)
@@ -1156,7 +1162,9 @@ def junction_stop(
     px = pos[:, :1] + np.cumsum(np.c_[np.zeros((n, 1)), vx[:, :-1]], axis=1) * dt
     py = pos[:, 1:] + np.cumsum(np.c_[np.zeros((n, 1)), vy[:, :-1]], axis=1) * dt
     v_max = max(float(getattr(me, "target_speed", 0.0) or 0.0), 4.0)
-    t_me = arrival_times(ds, max(float(me.speed), 2.0), gap.accel_mps2, v_max)
+    # from the real speed: a floor of 2 m/s made a car starting from standstill expect to be
+    # through a ring entry a second early, and a ring car hit it (DS, roundabout 40004)
+    t_me = arrival_times(ds, max(float(me.speed), 0.0), gap.accel_mps2, v_max)
     dx = px[:, :, None] - pts[None, None, :, 0]
     dy = py[:, :, None] - pts[None, None, :, 1]
     near = dx * dx + dy * dy < gap.radius_m**2
