@@ -76,6 +76,16 @@ FRESHNESS = "freshness"  # the input-freshness verdict's name in the monitor sta
 PLANNER_OVERRUN_FACTOR = 10.0  # a slice taking this many times its budget is a planner fault
 
 
+def _optional_method(plugin: object, name: str) -> Callable[..., object] | None:
+    """A plug-in's optional method, or None (also when looking it up raises)."""
+    try:
+        fn = getattr(plugin, name, None)
+    except PLUGIN_FAULTS as exc:
+        log.warning("%s.%s could not be looked up: %s", type(plugin).__name__, name, exc)
+        return None
+    return fn if callable(fn) else None
+
+
 @dataclass(slots=True)
 class _Step:
     """What one step learns as it goes (internal)."""
@@ -200,6 +210,9 @@ class Arbiter:
         )
         self._surrogate = parts.surrogate
         self._planner = parts.planner
+        self._planner_prefetch = _optional_method(self._planner, "prefetch")
+        self._prefetch_root: State | None = None  # the state the next prefetch warms for
+        self._prefetch_done = False
         self._bank = parts.bank
         self._records = parts.records
         self._own_records = parts.owns_records
@@ -290,6 +303,11 @@ class Arbiter:
         if self._planning and not decision.fault:
             before = decision
             decision = self._guarded(ctx, lambda: self._plan_slice(ctx, before))
+        elif self._prefetch_due(ctx, decision):
+            before = decision
+            decision = self._guarded(
+                ctx, lambda: self._prefetch(ctx, before, self.config.planning.prefetch_ms)
+            )
         self._finish(ctx, decision)
         return decision
 
@@ -328,13 +346,24 @@ class Arbiter:
         charge from the next step on. Returns the planner's advice, or None when there is
         nothing to plan (or ``budget_ms`` is not a positive number).
         """
-        if not self._planning or self._planner is None:
+        if self._planner is None:
             return None
         if isinstance(budget_ms, bool) or not isinstance(budget_ms, (int, float)):
             self._warn_once("think-budget", "think(%r): budget_ms must be a number", budget_ms)
             return None
         if not (math.isfinite(budget_ms) and budget_ms > 0):
             self._warn_once("think-budget", "think(%r): budget_ms must be > 0", budget_ms)
+            return None
+        if not self._planning:
+            # idle and nothing to plan: warm the score table for the next decision
+            if self._prefetch_root is not None and not self._prefetch_done:
+                ctx = _Step(self._now_ns(), source="think")
+                ctx.decided_ns = ctx.t0_ns
+                ctx.state = self._prefetch_root
+                base = self._decision(self._now_s(), Reason.KEEP)
+                decision = self._guarded(ctx, lambda: self._prefetch(ctx, base, budget_ms))
+                if decision.fault:
+                    self._finish(ctx, decision, count_step=False)
             return None
         ctx = _Step(self._now_ns(), source="think")
         ctx.decided_ns = ctx.t0_ns
@@ -375,6 +404,8 @@ class Arbiter:
         self._env_return = None
         self._start_t = None
         self._last_event_t = 0.0
+        self._prefetch_root = None
+        self._prefetch_done = False
         self._planning = False
         self._last_scores = ()
         self._last_advice = None
@@ -770,6 +801,41 @@ class Arbiter:
                 return None
             out.append(Scores(float(p), float(c), bool(d)))
         return tuple(out)
+
+    def _prefetch_due(self, ctx: _Step, decision: Decision) -> bool:
+        """Whether this step ends with a score-table prefetch: a planner that can, nothing
+        being planned, a state, and a new decision event or a prefetch not finished."""
+        if (
+            self._planner_prefetch is None
+            or decision.fault
+            or ctx.state is None
+            or self.strategy.reverse != "planner"
+        ):
+            return False
+        if ctx.events or self._prefetch_root is None:
+            self._prefetch_root = ctx.state
+            self._prefetch_done = False
+        return not self._prefetch_done and self.config.planning.prefetch_ms > 0
+
+    def _prefetch(self, ctx: _Step, decision: Decision, budget_ms: float) -> Decision:
+        """Warm the planner's score table around the last event's state (the first
+        decision after a forward switch then needs no inference); a fault fails closed."""
+        fetch = self._planner_prefetch
+        root = self._prefetch_root
+        assert fetch is not None and root is not None  # _prefetch_due / think checked
+        try:
+            t0 = self._now_ns()
+            done = fetch(root, budget_ms)
+            took_ms = (self._now_ns() - t0) / 1e6
+        except PLUGIN_FAULTS as exc:
+            return self._force(ctx, Reason.PLANNER_FAULT, f"prefetch: {_describe(exc)}")
+        limit = max(PLANNER_OVERRUN_FACTOR * budget_ms, self.config.limits.plugin_call_ms)
+        if took_ms > limit:
+            return self._force(
+                ctx, Reason.PLANNER_FAULT, f"prefetch({budget_ms:g} ms) took {took_ms:.1f} ms"
+            )
+        self._prefetch_done = done is True
+        return decision
 
     def _plan_slice(
         self, ctx: _Step, decision: Decision, budget_ms: float | None = None

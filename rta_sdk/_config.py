@@ -135,6 +135,9 @@ class PlanningConfig:
     max_iterations: int = bounded(500, ge=1, le=10_000_000)
     # planning done inside one step(), after the forward decision
     slice_ms: float = bounded(2.0, gt=0, le=60_000.0)
+    # while no decision is planned: score-table prefetch for the next one, inside step()
+    # after the decision, at most this long per step (0: only in Arbiter.think's idle time)
+    prefetch_ms: float = bounded(1.0, ge=0, le=60_000.0)
     c_uct: float = bounded(math.sqrt(2.0), ge=0)
     gamma: float = bounded(0.9, gt=0, le=1)
     # gamma**(duration/tau) instead of per step

@@ -21,7 +21,11 @@ from .._types import PlannerAdvice, State
 class Planner(Protocol):
     """A reverse-switch planner. Optionally it also has ``restart(seed)``, which
     ``Arbiter.reset`` calls at a new run (an episode) so that the run searches as a new
-    planner seeded with ``seed`` would (None: its configured seed)."""
+    planner seeded with ``seed`` would (None: its configured seed), and
+    ``prefetch(root, budget_ms) -> bool``, which the arbiter calls while nothing is planned
+    (after a step's decision, for at most ``planning.prefetch_ms``, and in
+    ``Arbiter.think``) to prepare the next decision from ``root``; True: nothing left to
+    prepare for that root."""
 
     def reset(self, root: State, candidates: Sequence[int]) -> None:
         """Start a new reverse decision at ``root``; ``candidates`` are controller indices."""

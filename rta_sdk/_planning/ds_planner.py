@@ -25,7 +25,7 @@ from .._surrogate import Surrogate
 from .._types import PlannerAdvice, State, Verdict
 from .ds_model import DynamicSimplexSMDP, FeatureNames, PlanState, ScoreFn, Segment
 from .generative import ParametricGenerativeModels
-from .kernel import Kernel, KernelScoreTable, KernelSearch, load_kernel
+from .kernel import Candidates, Kernel, KernelScoreTable, KernelSearch, load_kernel
 from .mcts import MCTS, SearchParams
 from .space import TemporalSpace
 
@@ -85,6 +85,11 @@ class DynamicSimplexPlanner:
         self._t0: float | None = None
         self.reused = 0
         self._table: KernelScoreTable | None = None
+        self._pf_key: tuple[object, ...] | None = None
+        self._pf_block: Candidates | None = None
+        self._pf_cursor = 0
+        self.prefetched_rows = 0
+        self._alarm_component = 0
         self._kernel: Kernel | None = None
         self.kernel, self.kernel_note = "python", ""
         self._choose_kernel(kernel)
@@ -131,6 +136,7 @@ class DynamicSimplexPlanner:
             max_fill_rows=p.max_fill_rows,
         )
         table.warm()
+        self._alarm_component = probe.alarm_component
         return table
 
     def _model(self, ahead: Sequence[Segment]) -> DynamicSimplexSMDP:
@@ -162,13 +168,12 @@ class DynamicSimplexPlanner:
             self._t0 = t_s
         return tau - ((t_s - self._t0) % tau)
 
-    def reset(self, root: State, candidates: Sequence[int]) -> None:
-        ahead = self._route_ahead(root)
+    def _plan_state(self, root: State, ahead: Sequence[Segment]) -> PlanState:
         remaining = (
             root.segment_remaining_m if root.segment_remaining_m is not None else ahead[0].length_m
         )
         alarm = any(m in (Verdict.WARNING, Verdict.CRITICAL) for m in root.monitors)
-        ps = PlanState(
+        return PlanState(
             scene=0,
             remaining_m=max(float(remaining), 0.0),
             temporal=self.scores.snap(root.temporal),
@@ -179,6 +184,10 @@ class DynamicSimplexPlanner:
             switches=root.switches,
             t_q=self._t_q(root.t_s),
         )
+
+    def reset(self, root: State, candidates: Sequence[int]) -> None:
+        ahead = self._route_ahead(root)
+        ps = self._plan_state(root, ahead)
         if self._mcts is None or ahead != self._ahead or self._restart:
             self._restart = False
             model = self._model(ahead)
@@ -214,6 +223,55 @@ class DynamicSimplexPlanner:
         self._restart = True
         self._seed = self.config.planning.seed if seed is None else int(seed)
         self._t0 = None  # the monitor clock's origin is the run's first decision
+
+    def prefetch(self, root: State, budget_ms: float) -> bool:
+        """Fill the score table where a search from ``root`` reads first (the block around
+        it: the scenes ahead, both alarm states, nearby weather, every traffic level), in
+        chunks, for about ``budget_ms``. The arbiter calls it while no decision is being
+        planned, so that the first decision after a forward switch finds the table warm
+        instead of spending its budget on inference (docs/planner.md). Returns True once
+        the block around ``root`` is in (nothing left to do for it); the rows inferred are
+        counted in :attr:`prefetched_rows`. The search, its tree and its random stream are
+        not touched: decisions are the same with and without it (only faster)."""
+        tb = self._table
+        if tb is None or self._kernel is None:
+            return True  # the interpreted search caches as it goes: nothing to prefetch
+        t_end = self.clock.now_ns() + budget_ms * 1e6
+        h = self.config.planning.horizon_scenes
+        ahead = self._route_ahead(root)[:h]
+        t0 = self._t0
+        ps = self._plan_state(root, ahead)
+        self._t0 = t0  # the monitor clock's origin is the first decision's, not this call's
+        wcell, traffic, fmask, static = tb.root_cell(ps)
+        regions = [tb.region(seg.structural, static) for seg in ahead]
+        key = (tb.epoch, tuple(regions), wcell, traffic, fmask, ps.alarm)
+        if key != self._pf_key:
+            self._pf_key = key
+            self._pf_block = tb.root_block(
+                regions, wcell, traffic, fmask, ps.alarm, self._alarm_component,
+                KernelSearch.ALARM_PENALTY,
+            )
+            self._pf_cursor = 0
+        block = self._pf_block
+        done = 0
+        while block is not None and self._pf_cursor < len(block):
+            left = t_end - self.clock.now_ns()
+            if left <= 0:
+                break
+            # at least a small chunk while there is time left, even where the measured cost
+            # of a fill says it does not fit (progress on a loaded machine; an overrun of
+            # one small fill at most)
+            rows = max(min(tb.rows_within(left), tb.max_fill_rows), tb.near_rows)
+            part = block[self._pf_cursor : self._pf_cursor + rows]
+            self._pf_cursor += len(part)
+            done += tb.fill(part, len(part))
+        self.prefetched_rows += done
+        return self.prefetch_done
+
+    @property
+    def prefetch_done(self) -> bool:
+        """The block around the last root :meth:`prefetch` was given is in the table."""
+        return self._pf_block is not None and self._pf_cursor >= len(self._pf_block)
 
     @property
     def tree_size(self) -> int:

@@ -575,6 +575,52 @@ class KernelScoreTable:
                 structural, [0.0] * self.n_fail, W, np.full(n, self.space.traffic_low)
             )
             self.scores.predict(X)
+        # the cost of an inference, measured now (a small and the largest batch, twice each:
+        # the second of each is timed), so that the first fill inside a deadline is sized by
+        # a measurement rather than unbounded
+        for n in (shapes[0], shapes[-1]):
+            W = np.tile(np.asarray(temporal, dtype=np.float64), (n, 1))
+            X = self.scores.feature_rows(
+                structural, [0.0] * self.n_fail, W, np.full(n, self.space.traffic_low)
+            )
+            self.scores.predict(X)
+            t0 = time.perf_counter_ns()
+            self.scores.predict(X)
+            self._timings.append((n, float(time.perf_counter_ns() - t0)))
+
+    def root_cell(self, state: PlanState) -> tuple[int, int, int, tuple[float, ...]]:
+        """(weather cell, traffic level index, failure mask, fixed temporal values) of a
+        state: where a search from it reads the table first."""
+        sp = self.space
+        wcell = 0
+        for m, j in enumerate(self.moving):
+            wcell = wcell * int(self.wgeo[m, 0]) + sp.index(j, state.temporal[j])
+        fmask = sum(1 << c for c, f in enumerate(state.failures) if f)
+        static = tuple(sp.value(j, sp.index(j, state.temporal[j])) for j in self.static)
+        return wcell, sp.traffic_index(state.traffic), fmask, static
+
+    def root_block(
+        self,
+        regions: Sequence[int],
+        wcell: int,
+        traffic: int,
+        fmask: int,
+        alarm: bool,
+        alarm_component: int,
+        alarm_penalty: int,
+    ) -> Candidates:
+        """The block a search from a root reads first: every scene of ``regions`` (in order,
+        repeats dropped), both alarm states (the other one counted ``alarm_penalty`` steps
+        farther), the weather within ``fill_weather_steps`` queries and every traffic level;
+        nearest first."""
+        flip = (1 << alarm_component) if self.n_fail > 0 else 0
+        fm = fmask | (flip if alarm else 0)
+        regs = list(dict.fromkeys(int(r) for r in regions))
+        combos = [(r, fm) for r in regs] + ([(r, fm ^ flip) for r in regs] if flip else [])
+        penalty = [0] * len(regs) + ([alarm_penalty] * len(regs) if flip else [])
+        return self.candidates(
+            wcell, traffic, combos, self.fill_weather_steps, self.fill_traffic_steps, penalty
+        )
 
 
 _EMPTY_I1 = np.zeros(1, dtype=np.int64)
@@ -1001,18 +1047,13 @@ class KernelSearch(Generic[S]):
 
     def _root_block(self, tb: KernelScoreTable) -> Candidates:
         rsi = self._rsi
-        flip = (1 << int(self.ip[kn.IP_ALARMC])) if self.ip[kn.IP_NFAIL] > 0 else 0
-        fm = int(rsi[kn.SI_FAIL]) | (flip if rsi[kn.SI_ALARM] else 0)
-        regions = list(dict.fromkeys(int(x) for x in self.seg_reg[: int(self.ip[kn.IP_H])]))
-        combos = [(r, fm) for r in regions] + ([(r, fm ^ flip) for r in regions] if flip else [])
-        # the other alarm state is reached less often than the same one nearby
-        penalty = [0] * len(regions) + ([self.ALARM_PENALTY] * len(regions) if flip else [])
         wcell = 0
         for m in range(len(tb.moving)):
             wcell = wcell * int(tb.wgeo[m, 0]) + int(rsi[kn.SI_W + m])
-        return tb.candidates(
-            wcell, int(rsi[kn.SI_TRAFFIC]), combos, tb.fill_weather_steps, tb.fill_traffic_steps,
-            penalty,
+        return tb.root_block(
+            self.seg_reg[: int(self.ip[kn.IP_H])].tolist(), wcell, int(rsi[kn.SI_TRAFFIC]),
+            int(rsi[kn.SI_FAIL]), bool(rsi[kn.SI_ALARM]), int(self.ip[kn.IP_ALARMC]),
+            self.ALARM_PENALTY,
         )
 
     def _result(self, it: int, elapsed: float, stopped: str) -> SearchResult[int]:
