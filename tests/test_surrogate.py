@@ -106,6 +106,34 @@ def test_batch_equals_single() -> None:
         assert single[1].collision == pytest.approx(co[i, 1], abs=1e-7)
 
 
+class _CountingSession:
+    """The real onnxruntime session, counting its runs."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.runs = inner, 0
+
+    def run(self, *args, **kwargs):
+        self.runs += 1
+        return self.inner.run(*args, **kwargs)
+
+
+def test_score_reuses_the_last_row_and_infers_any_change() -> None:
+    s = OnnxSurrogate.load()
+    counting = s._session = _CountingSession(s._session)
+    first = s.score(NOMINAL)
+    assert s.score(dict(NOMINAL)) is first and counting.runs == 1  # same inputs: no inference
+    fresh = OnnxSurrogate.load()
+    for name in s.schema.names:  # every input counts: a change of any one is inferred
+        changed = {**NOMINAL, name: NOMINAL[name] + 1.0}
+        before = counting.runs
+        assert s.score(changed) == fresh.score(changed) and counting.runs == before + 1
+    assert s.score(NOMINAL) == first and counting.runs == len(s.schema.names) + 2
+    with pytest.raises(ModelInputError, match="non-finite"):  # NaN never matches the cache
+        s.score({**NOMINAL, "precipitation": float("nan")})
+    # features that are not model inputs (speed, ...) do not count
+    assert s.score({**NOMINAL, "not_an_input": 3.0}) is s.score(NOMINAL)
+
+
 def test_lbc_collision_rises_with_precipitation(shared_data) -> None:
     # the data say so: LBC collision rate 1.2 % (precip < 25) -> 3.4 % (precip >= 75)
     table = read_segments(shared_data / "dynamic-simplex" / "historical_segments.csv")

@@ -42,6 +42,9 @@ class OnnxSurrogate:
         performance_scale: str = "common",
     ) -> None:
         self.schema = schema or av_schema()
+        # score(): the last input row and its scores (the model is a pure function of them)
+        self._last_row: list[float] | None = None
+        self._last_scores: tuple[Scores, ...] = ()
         spec = models.entry("surrogate")
         where = models.where(str(spec.get("file", "surrogate")))
         try:
@@ -211,11 +214,18 @@ class OnnxSurrogate:
         return speed, col
 
     def score(self, features: Mapping[str, float]) -> tuple[Scores, ...]:
-        """One state (the forward path): a lean single-row version of :meth:`predict`."""
+        """One state (the forward path): a lean single-row version of :meth:`predict`.
+
+        The scores of the last row are kept: a step whose model inputs (scene, weather,
+        traffic, failures) are those of the step before returns them without inference
+        (most steps: the inputs change at decision events). Any change of any input is
+        inferred afresh."""
         try:
             row = [float(features[n]) for n in self._names]
         except KeyError as exc:
             raise ModelInputError(f"feature {exc.args[0]!r} missing") from None
+        if row == self._last_row:
+            return self._last_scores
         if not all(math.isfinite(v) for v in row):
             raise ModelInputError("non-finite input")
         res = self._session.run(self._outs, {self._in: np.array([row], dtype=np.float32)})
@@ -230,7 +240,9 @@ class OnnxSurrogate:
             sp = min(max(float(res[j][0, 0]), 0.0), 1.0) * f[j]
             c = min(max(float(res[k + j][0, 0]), 0.0), 1.0)
             out.append(Scores(sp, c, d))
-        return tuple(out)
+        scores = tuple(out)
+        self._last_row, self._last_scores = row, scores
+        return scores
 
 
 def _check_ladder(
