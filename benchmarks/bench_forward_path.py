@@ -1,10 +1,13 @@
-"""Forward path: observation with an event -> decision, table surrogate, four monitor verdicts.
+"""Forward path: observation -> decision, four monitor verdicts, simplex strategy.
 
-Measured side by side in one run: records off, records on (JSON Lines, flush on every
-record), and the ONNX surrogate. Also: forward-path latency while the planner is active
+Measured side by side in one run, ``--reps`` repetitions (medians): the table surrogate
+with records off and on (JSON Lines, flush on every record); the shipped ONNX surrogate with
+every step a decision event (the weather alternates: each step a new model input), with
+the inputs unchanged between steps (no event: the surrogate's last scores reused), and with
+records on (interval flush). Also: forward-path latency while the planner is active
 (time-sliced) against idle.
 
-    python benchmarks/bench_forward_path.py [--n 20000]
+    python benchmarks/bench_forward_path.py [--n 20000] [--reps 3]
 """
 
 from __future__ import annotations
@@ -29,26 +32,29 @@ BASE = nominal_av_features()
 MONS = {f"m{i}": Assessment(Verdict.OK, 1.0, "ok") for i in range(4)}
 
 
-def make_obs(n: int) -> list[Observation]:
-    # alternate the weather by a full step so that every observation is a decision event
+def make_obs(n: int, events: bool = True) -> list[Observation]:
+    # events: alternate the weather by a full step so that every observation is a decision
+    # event (and a new surrogate input); else the same features every step
     out = []
     for i in range(n):
         f = dict(BASE)
-        f["precipitation"] = 10.0 if i % 2 == 0 else 20.0
+        f["precipitation"] = 10.0 if (i % 2 == 0 or not events) else 20.0
         out.append(Observation(t_s=i * 0.05, speed_mps=5.0, features=f, monitors=MONS))
     return out
 
 
-def run_case(cfg_over: dict, n: int, records: bool = False) -> dict[str, float]:
+def run_case(
+    cfg_over: dict, n: int, records: bool | str = False, events: bool = True
+) -> dict[str, float]:
     cfg = config_from_mapping({"strategy": "simplex", **cfg_over})
     rec = None
     tmp = None
     if records:
         tmp = tempfile.NamedTemporaryFile("w", suffix=".jsonl", delete=False)
         tmp.close()
-        rec = RecordWriter(tmp.name, flush="every")
+        rec = RecordWriter(tmp.name, flush="every" if records is True else records)
     a = Arbiter(cfg, records=rec)
-    obs = make_obs(n + 100)
+    obs = make_obs(n + 100, events)
     it = iter(obs)
     ns = timeit_ns(lambda: a.step(next(it)), n, warmup=100)
     a.close()
@@ -91,17 +97,31 @@ def planning_case(n: int, planning: bool) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args()
-    rows = [
-        ("table surrogate, records off", run_case({"surrogate": {"kind": "table"}}, args.n)),
-        (
-            "table surrogate, records on (flush every record)",
-            run_case({"surrogate": {"kind": "table"}}, args.n, records=True),
-        ),
-        ("ONNX surrogate, records off", run_case({}, args.n)),
+    table_s = {"surrogate": {"kind": "table"}}
+    cases = [
+        ("table surrogate, records off", lambda: run_case(table_s, args.n)),
+        ("table surrogate, records on (flush every record)",
+         lambda: run_case(table_s, args.n, records=True)),
+        ("ONNX surrogate, records off, every step an event", lambda: run_case({}, args.n)),
+        ("ONNX surrogate, records off, inputs unchanged",
+         lambda: run_case({}, args.n, events=False)),
+        ("ONNX surrogate, records on (interval flush), every step an event",
+         lambda: run_case({}, args.n, records="interval")),
     ]
-    print(f"# forward path, {machine()}\n")
-    print(table(rows))
+    per: dict[str, list[dict[str, float]]] = {name: [] for name, _ in cases}
+    for _ in range(args.reps):
+        for name, fn in cases:  # interleaved: each repetition runs every case once
+            per[name].append(fn())
+    print(f"# forward path, {machine()}, {args.reps} repetitions x {args.n} steps; medians\n")
+    print("| case | p50 us | p99 us | p50 per repetition | p99 per repetition |")
+    print("|---|---|---|---|---|")
+    for name, rs in per.items():
+        p50 = [r["p50_us"] for r in rs]
+        p99 = [r["p99_us"] for r in rs]
+        print(f"| {name} | {np.median(p50):.1f} | {np.median(p99):.1f} | "
+              f"{' / '.join(f'{x:.1f}' for x in p50)} | {' / '.join(f'{x:.1f}' for x in p99)} |")
     idle = planning_case(2000, planning=False)
     busy = planning_case(2000, planning=True)
     print("\n# forward-path latency (as recorded by the arbiter) with the planner idle vs active\n")

@@ -23,8 +23,17 @@ VIEW_PX = 360
 PANEL_PX = 190
 LEARNED_RGB = (40, 200, 90)
 SAFETY_RGB = (245, 150, 30)
+# traffic: a cool grey-blue, far from both of the ego's colours (a yellow traffic merged
+# with the orange ego in the GIF's palette while IDM drove)
+TRAFFIC_RGB = (150, 170, 205)
 VERDICT_RGB = {"OK": (120, 220, 120), "WARNING": (240, 210, 60), "CRITICAL": (240, 70, 60),
                "UNKNOWN": (180, 180, 180)}
+TEXT_RGB = (230, 230, 230)
+PLAN_RGB = (200, 200, 255)
+# colours the GIF's palette holds exactly, whatever else the frames contain
+RESERVED_RGB = (LEARNED_RGB, SAFETY_RGB, TRAFFIC_RGB, *VERDICT_RGB.values(), TEXT_RGB,
+                PLAN_RGB, (255, 255, 255), (0, 0, 0), (25, 25, 30), (40, 40, 40),
+                (200, 200, 200), (240, 150, 150))
 
 
 class Animator:
@@ -41,11 +50,7 @@ class Animator:
         self._advice = "-"
 
     def __call__(self, fr: Frame) -> None:
-        d = fr.decision
-        if d.planner is not None and d.planner.done:
-            q = ", ".join(f"{v:+.2f}" for v in d.planner.q_values)
-            choice = "learned" if d.planner.controller == 0 else "idm"
-            self._advice = f"{choice} (Q {q})"
+        self._advice = advice_line(fr, self._advice)
         self._n += 1
         if (self._n - 1) % self.every:
             return
@@ -86,7 +91,7 @@ class Animator:
                 outline = (255, 255, 255) if d.shadow else (0, 0, 0)
                 dr.polygon(poly, fill=fill, outline=outline, width=3 if d.shadow else 1)
             else:
-                dr.polygon(poly, fill=(232, 196, 48), outline=(40, 40, 40))
+                dr.polygon(poly, fill=TRAFFIC_RGB, outline=(40, 40, 40))
         # the panel (cleared: vehicles beyond the view's edge were drawn into it)
         dr.rectangle((VIEW_PX, 0, VIEW_PX + PANEL_PX, VIEW_PX), fill=(25, 25, 30))
         x = VIEW_PX + 8
@@ -113,7 +118,7 @@ class Animator:
                       (200, 200, 200)))
         lines.append((f"faults: {','.join(fr.faults) or '-'}", (240, 150, 150) if fr.faults
                       else (200, 200, 200)))
-        lines.append((f"plan: {self._advice}", (200, 200, 255)))
+        lines.append((f"plan: {self._advice}", PLAN_RGB))
         lines.append((f"v = {ego.speed:4.1f} m/s  sw {d.switches}", (230, 230, 230)))
         for text, colour in lines:
             dr.text((x, y), text[:30], fill=colour)
@@ -123,10 +128,49 @@ class Animator:
     def save(self, path: str | Path, frame_ms: int = 100) -> None:
         if not self.images:
             return
-        frames = [im.convert("P", palette=self._pil.ADAPTIVE, colors=64)  # type: ignore[attr-defined]
-                  for im in self.images]
+        pal = gif_palette(self._pil, self.images)
+        none = self._pil.Dither.NONE  # type: ignore[attr-defined]
+        frames = [im.quantize(palette=pal, dither=none) for im in self.images]
         frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms,
                        loop=0, optimize=True)
+
+
+CONTROLLER_NAMES = ("learned", "idm")
+
+
+def advice_line(fr: Frame, previous: str) -> str:
+    """The panel's "plan:" line: the planner's advice while the safety controller drives
+    (labelled Q values, and since when), "searching" while a decision is planned, "-" while
+    the learned policy drives (an older advice would be stale)."""
+    d = fr.decision
+    if d.controller == PERFORMANT and not d.shadow:
+        return "-"
+    p = d.planner
+    if p is not None and p.done and p.controller is not None:
+        q = " ".join(f"{CONTROLLER_NAMES[i] if i < 2 else i} {v:+.2f}"
+                     for i, v in enumerate(p.q_values))
+        return f"{CONTROLLER_NAMES[min(p.controller, 1)]} @{fr.t_s:.0f}s Q {q}"
+    if d.reason.value == "planning":
+        return "searching"
+    return previous
+
+
+def gif_palette(pil: Any, images: list[Any]) -> Any:
+    """A 256-colour palette image: :data:`RESERVED_RGB` exactly, then the colours an
+    adaptive quantisation of a few frames picks for the rest (the road, the camera)."""
+    sample = images[:: max(len(images) // 6, 1)][:6]
+    strip = pil.new("RGB", (sum(im.width for im in sample), max(im.height for im in sample)))
+    x = 0
+    for im in sample:
+        strip.paste(im, (x, 0))
+        x += im.width
+    rest = 256 - len(RESERVED_RGB)
+    adaptive = strip.quantize(colors=rest).getpalette()[: 3 * rest]
+    flat = [c for rgb in RESERVED_RGB for c in rgb] + list(adaptive)
+    flat += [0] * (768 - len(flat))
+    pal = pil.new("P", (1, 1))
+    pal.putpalette(flat)
+    return pal
 
 
 def run_demo(route: str, config: str, fault: str, seed: int,
@@ -160,8 +204,13 @@ def _drive(route: str, config: str, fault: str, seed: int,
     print(f"{'t [s]':>7} {'seg':>3} {'events':<18} {'in charge':<9} {'shadow':<8} "
           "reason / detail")
 
+    camera = {"dropouts": 0, "missing": False}
+
     def on_step(fr: Frame) -> None:
         d = fr.decision
+        if (fr.image is None) and not camera["missing"]:
+            camera["dropouts"] += 1
+        camera["missing"] = fr.image is None
         changed = (d.controller != last["controller"] or d.shadow != last["shadow"]
                    or d.switched or (d.reason.value != last["reason"] and d.reason.value not in
                                      ("no-event", "keep", "planning")))
@@ -171,8 +220,10 @@ def _drive(route: str, config: str, fault: str, seed: int,
             extra = d.detail or "; ".join(crit)
             if d.planner is not None and d.planner.done and d.reason.value.startswith(
                     ("planner", "reverse", "domain")):
+                q = ", ".join(f"{CONTROLLER_NAMES[i] if i < 2 else i} {v:+.3f}"
+                              for i, v in enumerate(d.planner.q_values))
                 extra = (f"planner: {'learned' if d.planner.controller == 0 else 'idm'} "
-                         f"after {d.planner.iterations} iterations, Q {list(d.planner.q_values)}")
+                         f"after {d.planner.iterations} iterations (Q: {q})")
             ev = ",".join(e.value for e in d.events) or "-"
             print(f"{fr.t_s:7.1f} {fr.segment + 1:>3} {ev:<18} {d.controller:<9} "
                   f"{d.shadow or '-':<8} {d.reason.value}{'  ' + extra if extra else ''}")
@@ -189,9 +240,11 @@ def _drive(route: str, config: str, fault: str, seed: int,
     print(f"\n{outcome} in {res.travel_time_s:.1f} s ({res.route_completion * 100:.0f} % of "
           f"{res.route_length_m:.0f} m), {res.forward_switches} forward / "
           f"{res.reverse_switches} reverse switches, learned policy in charge "
-          f"{res.performant_share * 100:.0f} % of the time; {res.faults} camera faults, "
-          f"detected after {res.detection_delays_frames} frames; "
-          f"{res.steps_per_s:.0f} steps/s")
+          f"{res.performant_share * 100:.0f} % of the time; {res.steps_per_s:.0f} steps/s")
+    delays = ", ".join(str(x) for x in res.detection_delays_frames) or "-"
+    print(f"camera: {res.faults} lens fault(s) (occlusion, blur, ...), detected after "
+          f"{delays} frame(s), {res.missed_faults} missed; {camera['dropouts']} dropout(s) "
+          "(frames not delivered: the input freshness check's business)")
     if anim is not None:
         anim.save(gif, frame_ms=int(100 * anim.every / 2))
         print(f"wrote {gif} ({len(anim.images)} frames)", file=sys.stderr)
