@@ -43,13 +43,27 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(json.dumps(res.summary, indent=2))
         return 0
     print(f"rta demo: strategy={args.strategy} surrogate={args.surrogate} seed={args.seed}")
-    print("decision timeline (events, switches, faults):")
+    print("decision timeline: the steps with a decision event, a switch or a fault")
+    print("  columns: time, route segment, speed [m/s], events, -> controller in charge,")
+    print("  switch, reason; then per controller its surrogate scores as performance/collision")
+    print("  (normalised speed / collision likelihood)")
     for line in res.timeline:
         print("  " + line)
     print("summary:")
     for k, v in res.summary.items():
-        print(f"  {k}: {v}")
+        print(f"  {k}: {_plain(v)}")
     return 0
+
+
+def _plain(v: object) -> str:
+    """A summary value for people: counts as 'name n, ...' (none: '-'), not dict reprs."""
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_plain(x)}" for k, x in v.items()) or "-"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_plain(x) for x in v) or "-"
+    if v is None:
+        return "-"
+    return str(v)
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
