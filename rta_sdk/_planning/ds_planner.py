@@ -43,6 +43,8 @@ def speeds_for_performance(config: RtaConfig, surrogate: object) -> tuple[float,
 
 
 class DynamicSimplexPlanner:
+    PREFETCH_MIN_ROWS = 32  # the smallest chunk prefetch() infers in one call
+
     def __init__(
         self,
         config: RtaConfig,
@@ -259,9 +261,9 @@ class DynamicSimplexPlanner:
             if left <= 0:
                 break
             # at least a small chunk while there is time left, even where the measured cost
-            # of a fill says it does not fit (progress on a loaded machine; an overrun of
-            # one small fill at most)
-            rows = max(min(tb.rows_within(left), tb.max_fill_rows), tb.near_rows)
+            # of a fill says it does not fit (progress on a loaded machine, at the cost of an
+            # overrun of one small fill: tens of microseconds)
+            rows = max(min(tb.rows_within(left), tb.max_fill_rows), self.PREFETCH_MIN_ROWS)
             part = block[self._pf_cursor : self._pf_cursor + rows]
             self._pf_cursor += len(part)
             done += tb.fill(part, len(part))
