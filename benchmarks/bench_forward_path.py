@@ -68,7 +68,7 @@ def planning_case(n: int, planning: bool) -> dict[str, float]:
     """DS arbiter; the forward path is timed alone (step() minus the planning slice)."""
     cfg = config_from_mapping({
             "surrogate": {"kind": "table"},
-            "planning": {"max_iterations": 10**9, "budget_ms": 60_000.0, "slice_ms": 2.0},
+            "planning": {"max_iterations": 10**7, "budget_ms": 60_000.0, "slice_ms": 2.0},
         }
     )
     a = Arbiter(cfg)

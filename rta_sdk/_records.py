@@ -50,9 +50,32 @@ def _close_all() -> None:
 atexit.register(_close_all)
 
 
+MAX_DEPTH = 16  # containers nested deeper are written as "<nested too deeply>"
+
+
 def json_safe(value: Any, depth: int = 0) -> Any:
     """A strict-JSON copy of ``value``: non-finite floats as strings, numpy scalars as
-    numbers, enums by value, anything unknown by its (shortened) repr."""
+    numbers, enums by value, anything unknown by its (shortened) repr.
+
+    The exact built-in types a record is made of are dispatched first (a record is written
+    every step: the generic checks below cost more than the rest of the step); anything
+    else goes through :func:`json_safe_any`, with the same result."""
+    t = type(value)
+    if t is float:
+        return value if math.isfinite(value) else repr(value)
+    if t is str or t is int or t is bool or value is None:
+        return value
+    if depth <= MAX_DEPTH:
+        if t is dict:
+            return {k if type(k) is str else str(k): json_safe(v, depth + 1)
+                    for k, v in value.items()}
+        if t is list or t is tuple:
+            return [json_safe(v, depth + 1) for v in value]
+    return json_safe_any(value, depth)
+
+
+def json_safe_any(value: Any, depth: int = 0) -> Any:
+    """:func:`json_safe` for any value (the reference: checks by abstract type)."""
     if value is None or isinstance(value, (bool, str)):
         return value
     if isinstance(value, enum.Enum):
@@ -62,7 +85,7 @@ def json_safe(value: Any, depth: int = 0) -> Any:
     if isinstance(value, numbers.Real):
         f = float(value)
         return f if math.isfinite(f) else repr(f)
-    if depth > 16:
+    if depth > MAX_DEPTH:
         return "<nested too deeply>"
     if isinstance(value, Mapping):
         return {str(k): json_safe(v, depth + 1) for k, v in value.items()}

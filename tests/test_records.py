@@ -548,3 +548,77 @@ def test_records_resume_on_a_real_disk_that_was_full(small_disk: Path) -> None:
     w.close()
     assert (w.count, w.pending, w.failed) == (2050, 0, 0)
     assert [r["i"] for r in read_records(path)] == list(range(2050))
+
+
+def _json_safe_by_abstract_type(value: object, depth: int = 0) -> object:
+    """The record encoder as it was before its exact-type fast path (checks by abstract
+    type only): the reference the fast path must agree with."""
+    import enum
+    import numbers
+    from collections.abc import Mapping
+
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, enum.Enum):
+        return _json_safe_by_abstract_type(value.value, depth + 1)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        f = float(value)
+        return f if math.isfinite(f) else repr(f)
+    if depth > 16:
+        return "<nested too deeply>"
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe_by_abstract_type(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe_by_abstract_type(v, depth + 1) for v in value]
+    try:
+        return repr(value)[:200]
+    except Exception:
+        return f"<{type(value).__name__}>"
+
+
+def test_json_safe_fast_path_equals_the_abstract_type_reference() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from rta_sdk._types import Reason, Verdict
+
+    class Flt(float):
+        pass
+
+    class Key(str):
+        pass
+
+    scalars = st.one_of(
+        st.none(), st.booleans(), st.integers(), st.floats(allow_nan=True), st.text(max_size=5),
+        st.sampled_from([Reason.KEEP, Verdict.CRITICAL, np.float32(1.5), np.int64(-3),
+                         np.bool_(False), np.float64("nan"), Flt(2.0), Flt("inf"), Key("k"),
+                         b"bytes", 1 + 2j, object]),
+    )
+    keys = st.one_of(st.text(max_size=3), st.integers(), st.sampled_from([Key("k"), 1.5, None]))
+    values = st.recursive(
+        scalars,
+        lambda inner: st.one_of(
+            st.lists(inner, max_size=3), st.lists(inner, max_size=3).map(tuple),
+            st.dictionaries(keys, inner, max_size=3),
+        ),
+        max_leaves=40,
+    )
+
+    def nest(d: int) -> object:
+        v: object = 1.0
+        for i in range(d):
+            v = [v] if i % 3 else {"k": (v,)}
+        return v
+
+    @settings(max_examples=400, deadline=None)
+    @given(values)
+    def check(v: object) -> None:
+        ref = _json_safe_by_abstract_type(v)
+        got = json_safe(v)
+        assert json.dumps(got, sort_keys=False) == json.dumps(ref, sort_keys=False)
+
+    check()
+    for d in (15, 16, 17, 18, 40):  # the depth cut at the same level on either path
+        assert json_safe(nest(d)) == _json_safe_by_abstract_type(nest(d))
