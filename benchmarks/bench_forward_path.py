@@ -4,7 +4,8 @@ Measured side by side in one run, ``--reps`` repetitions (medians): the table su
 with records off and on (JSON Lines, flush on every record); the shipped ONNX surrogate with
 every step a decision event (the weather alternates: each step a new model input), with
 the inputs unchanged between steps (no event: the surrogate's last scores reused), and with
-records on (interval flush). Also: forward-path latency while the planner is active
+records on (interval flush); the same ONNX graph through the compiled one-row evaluator
+(``surrogate.evaluator = "compiled"``), records off and on. Also: forward-path latency while the planner is active
 (time-sliced) against idle.
 
     python benchmarks/bench_forward_path.py [--n 20000] [--reps 3]
@@ -100,6 +101,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args()
     table_s = {"surrogate": {"kind": "table"}}
+    compiled = {"surrogate": {"evaluator": "compiled"}}  # extra fast (numba, onnx)
     cases = [
         ("table surrogate, records off", lambda: run_case(table_s, args.n)),
         ("table surrogate, records on (flush every record)",
@@ -109,6 +111,10 @@ def main() -> None:
          lambda: run_case({}, args.n, events=False)),
         ("ONNX surrogate, records on (interval flush), every step an event",
          lambda: run_case({}, args.n, records="interval")),
+        ("ONNX graph, compiled evaluator, records off, every step an event",
+         lambda: run_case(compiled, args.n)),
+        ("ONNX graph, compiled evaluator, records on (interval flush), every step an event",
+         lambda: run_case(compiled, args.n, records="interval")),
     ]
     per: dict[str, list[dict[str, float]]] = {name: [] for name, _ in cases}
     for _ in range(args.reps):

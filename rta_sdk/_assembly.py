@@ -69,6 +69,7 @@ def build_surrogate(config: RtaConfig, schema: FeatureSchema | None = None) -> S
         controllers=[c.id for c in config.controllers],
         roles=[c.role for c in config.controllers],
         performance_scale=config.surrogate.performance_scale,
+        evaluator=config.surrogate.evaluator,
     )
 
 

@@ -205,6 +205,9 @@ class SurrogateConfig:
     out_of_domain: Literal["fail-closed", "warn"] = "fail-closed"
     # lambda^p on one speed scale for all controllers, or each normalised by its own maximum
     performance_scale: Literal["common", "per-controller"] = "common"
+    # how one row is scored on the forward path: onnxruntime (the reference), the compiled
+    # evaluator of extra "fast" (an error where it cannot be used), or it where it can
+    evaluator: Literal["onnxruntime", "compiled", "auto"] = "onnxruntime"
 
 
 @dataclass(frozen=True, slots=True)

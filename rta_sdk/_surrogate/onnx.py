@@ -27,6 +27,11 @@ from .._artifacts import ModelSet, single_thread_session
 from .._errors import ModelInputError, ModelLoadError
 from .._schema import FeatureSchema, av_schema
 from .._types import Scores
+from .fused import TOLERANCE, FusedSurrogate, FusedUnavailableError, probe_rows
+
+# how score() evaluates one row: the reference runtime, the compiled evaluator (an error
+# where it cannot be used), or the compiled one where it can (docs/configuration.md)
+EVALUATORS = ("onnxruntime", "compiled", "auto")
 
 
 class OnnxSurrogate:
@@ -40,15 +45,24 @@ class OnnxSurrogate:
         controllers: Sequence[str] | None = None,
         roles: Sequence[str] | None = None,
         performance_scale: str = "common",
+        evaluator: str = "onnxruntime",
     ) -> None:
         self.schema = schema or av_schema()
+        if evaluator not in EVALUATORS:
+            raise ValueError(f"evaluator must be one of {list(EVALUATORS)}, got {evaluator!r}")
+        self._fused: FusedSurrogate | None = None
+        self.evaluator = "onnxruntime"  # the one score() uses
+        self.evaluator_note = ""  # why "auto" kept onnxruntime
+        self.fused_difference = math.nan  # the compiled evaluator's largest difference at load
         # score(): the last input row and its scores (the model is a pure function of them)
         self._last_row: list[float] | None = None
         self._last_scores: tuple[Scores, ...] = ()
         spec = models.entry("surrogate")
         where = models.where(str(spec.get("file", "surrogate")))
         try:
-            self._configure(models, spec, where, controllers, roles, performance_scale)
+            data = self._configure(models, spec, where, controllers, roles, performance_scale)
+            if evaluator != "onnxruntime":
+                self._use_fused(data, where, evaluator)
         except ModelLoadError:
             raise
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
@@ -65,7 +79,7 @@ class OnnxSurrogate:
         controllers: Sequence[str] | None,
         roles: Sequence[str] | None,
         performance_scale: str,
-    ) -> None:
+    ) -> bytes:
         data = models.read_entry(spec)
         feats = list(spec["input"]["features"])
         if feats != list(self.schema.names):
@@ -125,6 +139,31 @@ class OnnxSurrogate:
         self.path = where
         self.metrics = spec.get("metrics_cv", {})
         self._names = self.schema.names
+        return data
+
+    def _use_fused(self, data: bytes, where: str, evaluator: str) -> None:
+        """The compiled one-row evaluator (``fused``), if it equals onnxruntime on rows over
+        the whole training domain; ``compiled`` requires it, ``auto`` falls back."""
+        try:
+            fused = FusedSurrogate.from_onnx(data, self.controller_ids, len(self._names))
+            feats = [self.schema[n] for n in self._names]
+            # the training domain; where a manifest records none, the schema's range
+            lo = np.where(np.isfinite(self._lo), self._lo, [f.low for f in feats])
+            hi = np.where(np.isfinite(self._hi), self._hi, [f.high for f in feats])
+            X = probe_rows(lo, hi, self._label_cols, self._labels, [f.integer for f in feats])
+            diff = fused.largest_difference(self._session, self._in, self._outs, X)
+            if not diff <= TOLERANCE:
+                raise FusedUnavailableError(
+                    f"it differs from onnxruntime by {diff:.3g} > {TOLERANCE:g} on the "
+                    "domain's probe rows")
+        except FusedUnavailableError as exc:
+            if evaluator == "compiled":
+                raise ModelLoadError(
+                    f"{where}: surrogate.evaluator = 'compiled' cannot be used: {exc}"
+                ) from exc
+            self.evaluator_note = str(exc)
+            return
+        self._fused, self.evaluator, self.fused_difference = fused, "compiled", diff
 
     def _check_domain(self, where: str, feats: Sequence[str]) -> None:
         """The training domain a manifest records must lie inside the schema's ranges: a
@@ -151,6 +190,7 @@ class OnnxSurrogate:
         controllers: Sequence[str] | None = None,
         roles: Sequence[str] | None = None,
         performance_scale: str = "common",
+        evaluator: str = "onnxruntime",
     ) -> OnnxSurrogate:
         return OnnxSurrogate(
             ModelSet.locate(models_dir, model_set),
@@ -158,6 +198,7 @@ class OnnxSurrogate:
             controllers=controllers,
             roles=roles,
             performance_scale=performance_scale,
+            evaluator=evaluator,
         )
 
     @property
@@ -228,17 +269,21 @@ class OnnxSurrogate:
             return self._last_scores
         if not all(math.isfinite(v) for v in row):
             raise ModelInputError("non-finite input")
-        res = self._session.run(self._outs, {self._in: np.array([row], dtype=np.float32)})
+        k = self._k
+        if self._fused is not None:
+            raw = self._fused(row).tolist()
+        else:
+            res = self._session.run(self._outs, {self._in: np.array([row], dtype=np.float32)})
+            raw = [float(r[0, 0]) for r in res]
         lo, hi = self._lo_list, self._hi_list
         d = all(lo[i] <= v <= hi[i] for i, v in enumerate(row))
         if d and self._labels:
             d = tuple(int(row[i]) for i in self._label_cols) in self._labels
-        k = self._k
         f = self._perf_list
         out = []
         for j in range(k):
-            sp = min(max(float(res[j][0, 0]), 0.0), 1.0) * f[j]
-            c = min(max(float(res[k + j][0, 0]), 0.0), 1.0)
+            sp = min(max(raw[j], 0.0), 1.0) * f[j]
+            c = min(max(raw[k + j], 0.0), 1.0)
             out.append(Scores(sp, c, d))
         scores = tuple(out)
         self._last_row, self._last_scores = row, scores
