@@ -40,7 +40,7 @@ LAYERS: list[list[str]] = [
     ["rta_sdk.integrations.can", "rta_sdk.integrations.zenoh", "rta_sdk.integrations.ros2",
      "rta_sdk.integrations.gym", "rta_sdk.integrations"],
     # the lab, outside the stability promise: it may use anything below
-    ["rta_sdk.lab.campaigns"],
+    ["rta_sdk.lab.campaigns", "rta_sdk.lab.datasets"],
     ["rta_sdk.lab.training"],
     ["rta_sdk.lab.eval", "rta_sdk.lab.sim", "rta_sdk.lab"],
     # commands of adapters that run campaigns (rta replay --jobs)

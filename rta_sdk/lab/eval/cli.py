@@ -7,8 +7,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-# the authors' data are not shipped: $RTA_DATA_DIR, else ../shared/data beside the checkout
-DEFAULT_DATA = Path(os.environ.get("RTA_DATA_DIR", "../shared/data")) / "dynamic-simplex"
+from rta_sdk.lab.datasets import default_dynamic_simplex_dir, missing_data_hint
+
+# the authors' data are not shipped: `rta data fetch` builds them (rta_sdk.lab.datasets says
+# where they are looked for)
+DEFAULT_DATA = default_dynamic_simplex_dir()
 
 
 def add_parser(sub: Any) -> None:
@@ -68,7 +71,8 @@ def _run(args: argparse.Namespace) -> int:
     data = Path(args.data_dir)
     outcomes = Path(args.outcomes) if args.outcomes else data / "historical_segments.csv"
     if not (data / "tracks").is_dir() or not outcomes.is_file():
-        print(f"rta eval: needs {data}/tracks and {outcomes}", file=sys.stderr)
+        print(f"rta eval: needs {data}/tracks and {outcomes}: {missing_data_hint(data)}",
+              file=sys.stderr)
         return 2
     # the default outcome file is the surrogate's training file: only its held-out rows are
     # drawn; a file given with --outcomes is used whole
@@ -111,10 +115,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     data = Path(args.data_dir)
     if not (data / "historical_segments.csv").is_file():
-        print(
-            f"rta eval demo: needs the authors' data in {data} (see docs/results.md)",
-            file=sys.stderr,
-        )
+        print(f"rta eval demo: {missing_data_hint(data)}", file=sys.stderr)
         return 2
     import tempfile
 

@@ -26,8 +26,9 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--folds", type=int, default=5)
     s.set_defaults(func=_cmd_train)
     a = tsub.add_parser("all", help="rebuild every model of a set from its data folder")
-    a.add_argument("--data-dir", required=True,
-                   help="shared/data/dynamic-simplex, or the folder `rta sim collect` wrote")
+    a.add_argument("--data-dir", default=None,
+                   help="the authors' data (default: the folder `rta data fetch` builds, see "
+                   "`rta data where`), or the folder `rta sim collect` wrote")
     a.add_argument("--out", default="models")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--folds", type=int, default=5)
@@ -127,6 +128,18 @@ def _cmd_policy(args: argparse.Namespace) -> int:
 
 
 def _cmd_all(args: argparse.Namespace) -> int:
+    if args.data_dir is None:
+        if args.testbed != "carla":
+            print("rta train all --testbed highway: give --data-dir (the folder `rta sim "
+                  "collect` wrote)", file=sys.stderr)
+            return 2
+        from rta_sdk.lab.datasets import default_dynamic_simplex_dir, missing_data_hint
+
+        found = default_dynamic_simplex_dir()
+        args.data_dir = str(found)
+        if not (found / "historical_segments.csv").is_file():
+            print(f"rta train all: {missing_data_hint(found)}", file=sys.stderr)
+            return 2
     if args.testbed != "carla":
         return _cmd_all_testbed(args)
     from pathlib import Path
