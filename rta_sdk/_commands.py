@@ -3,11 +3,15 @@
 
 from __future__ import annotations
 
+from typing import Any
 
-def export_records(records: str, out: str, prog: str, exporter: str = "mcap") -> int:
+
+def export_records(records: str, out: str, prog: str, exporter: str = "mcap",
+                   **options: Any) -> int:
     """Decision records (JSON Lines) exported through a plug-in of the entry-point group
     ``rta_sdk.record_exporters`` (``mcap``: extra ``mcap``), for the commands' ``--mcap``
-    options; what went wrong is printed for the user. Returns an exit code: 0 written, 1
+    options (``options``: the exporter's keywords, e.g. ``every`` for MCAP's decimation); what
+    went wrong is printed for the user. Returns an exit code: 0 written, 1
     some records skipped, 2 nothing written (or no exporter)."""
     import sys
     from importlib import metadata
@@ -24,7 +28,7 @@ def export_records(records: str, out: str, prog: str, exporter: str = "mcap") ->
         print(f"{prog}: --{exporter}: {exc}: pip install 'rta-sdk[{exporter}]'", file=sys.stderr)
         return 2
     try:
-        summary = export(records, out)
+        summary = export(records, out, **options)
     except RtaError as exc:
         print(f"{prog}: --{exporter}: {exc}", file=sys.stderr)
         return 2

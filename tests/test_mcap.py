@@ -20,12 +20,13 @@ from rta_sdk.integrations.ros2.mcap_export import (
     McapRecordSink,
     export_file,
     export_records,
+    notable,
     read_channels,
 )
 from rta_sdk.testing import nominal_av_features
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYOUT = ROOT / "docs" / "foxglove" / "rta-layout.json"
+LAYOUT = ROOT / "rta_sdk" / "integrations" / "ros2" / "data" / "foxglove-layout.json"
 
 
 @pytest.fixture(scope="module")
@@ -197,3 +198,44 @@ def test_the_foxglove_layout_reads_what_the_export_writes(demo, tmp_path) -> Non
         value = _resolve(ch[topic][-1][1], fields)
         if fields and fields[-1] in ("collision", "performance", "rung", "level", "speed_mps"):
             assert isinstance(value, (int, float)), p
+
+
+def test_replay_mcap_has_every_step_and_decimates_on_request(tmp_path) -> None:
+    # the shipped sample drive (no ../shared needed): 600 steps at 10 Hz on the Toyota map
+    from importlib import resources
+
+    sample = resources.files("rta_sdk.integrations.can").joinpath("data", "samples",
+                                                                   "toyota_speed.log.gz")
+    log = tmp_path / "toyota_speed.log.gz"
+    log.write_bytes(sample.read_bytes())
+    every, some, events = (tmp_path / f"{n}.mcap" for n in ("every", "some", "events"))
+    rec = tmp_path / "every.jsonl"
+    base = ["replay", str(log), "--map", "toyota_speed"]
+    assert rta([*base, "--mcap", str(every), "--records", str(rec)]) in (0, 1)
+    records = list(read_records(rec))
+    ch = read_channels(every)["/rta/decision"]
+    assert len(ch) == len(records) > 100  # every step, not only the decision events
+    quiet = [r for r in records if not notable(r)]
+    loud = [r for r in records if notable(r)]
+    assert quiet and loud
+    assert rta([*base, "--mcap", str(some), "--mcap-every", "10"]) in (0, 1)
+    got = [m for _, m in read_channels(some)["/rta/decision"]]
+    assert len(got) == len(loud) + -(-len(quiet) // 10)
+    assert [r["t_s"] for r in got if notable(r)] == [r["t_s"] for r in loud]  # all kept
+    assert rta([*base, "--mcap", str(events), "--mcap-every", "0"]) in (0, 1)
+    assert len(read_channels(events)["/rta/decision"]) < len(loud) + len(quiet) // 10
+    assert rta([*base, "--mcap", str(events), "--mcap-every", "-1"]) == 2
+    # the same decimation from a records file, and its count in the summary
+    out = tmp_path / "export.mcap"
+    s = export_file(rec, out, every=10)
+    assert s.decimated == len(quiet) - -(-len(quiet) // 10) and s.written == len(got)
+    assert rta(["records", "export", "--every", "0", "--mcap", str(out), str(rec)]) == 2
+
+
+def test_the_layout_is_a_package_resource_written_by_a_command(tmp_path, capsys) -> None:
+    out = tmp_path / "layout.json"
+    assert rta(["records", "layout", "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == json.loads(LAYOUT.read_text())
+    assert "Import" in capsys.readouterr().out
+    assert rta(["records", "layout", "--out", "-"]) == 0
+    assert json.loads(capsys.readouterr().out) == json.loads(LAYOUT.read_text())

@@ -55,7 +55,16 @@ def add_parser(sub: Any) -> None:
         "--mcap",
         default=None,
         metavar="FILE",
-        help="also write the decision records as MCAP for Foxglove (extra: mcap)",
+        help="also write the decision records as MCAP for Foxglove (extra: mcap): one "
+        "record per step (the --records file too), see --mcap-every",
+    )
+    p.add_argument(
+        "--mcap-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="with --mcap: of the steps without an event, switch or fault keep every N-th "
+        "(default 1: every step); 0: only the records the arbiter writes by default",
     )
     p.add_argument(
         "--report",
@@ -147,6 +156,16 @@ def _run(args: argparse.Namespace) -> int:
             for skip in skips:
                 _err(f"{dbc_path}: skipped line {skip.line}: {skip.reason}")
         cfg = load_config(args.config) if args.config else None
+        if args.mcap and args.mcap_every < 0:
+            _err("--mcap-every must be >= 0")
+            return 2
+        if args.mcap and args.mcap_every > 0:
+            import dataclasses
+
+            # Foxglove users scrub every step: the arbiter records each one
+            base = cfg or load_config()
+            cfg = dataclasses.replace(
+                base, records=dataclasses.replace(base.records, every_step=True))
         pace = 1.0 if args.realtime else (args.pace or 0.0)
         tmp = tempfile.TemporaryDirectory() if args.mcap and not args.records else None
         records = args.records or (str(Path(tmp.name) / "records.jsonl") if tmp else None)
@@ -187,7 +206,8 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(rep.summary()))
     code: int = rep.exit_code
     if args.mcap and records:
-        code = max(code, export_mcap(records, args.mcap, "rta replay"))
+        code = max(code, export_mcap(records, args.mcap, "rta replay",
+                                     every=max(args.mcap_every, 1)))
     if tmp is not None:
         tmp.cleanup()
     return code
@@ -298,8 +318,8 @@ def run_fleet_command(args: argparse.Namespace, logs: list[str]) -> int:
     return int(agg["exit_code"])
 
 
-def export_mcap(records: str, mcap: str, prog: str) -> int:
+def export_mcap(records: str, mcap: str, prog: str, every: int = 1) -> int:
     """``records`` as MCAP (:func:`rta_sdk.adapters.export_records`); an exit code."""
     from rta_sdk.adapters import export_records
 
-    return export_records(records, mcap, prog)
+    return export_records(records, mcap, prog, every=every)

@@ -20,8 +20,8 @@ def add_parser(sub: Any) -> None:
         help="export decision records (JSON Lines) as MCAP for Foxglove",
         description="Export decision records as MCAP: channels /rta/controller, "
         "/rta/decision, /rta/verdicts, /rta/scores, /rta/inputs (JSON with JSON Schema). "
-        "Open the file in Foxglove with docs/foxglove/rta-layout.json. Exit codes: 0 all "
-        "exported, 1 some records skipped, 2 nothing exported.",
+        "Open the file in Foxglove with the layout `rta records layout` writes. Exit codes: "
+        "0 all exported, 1 some records skipped, 2 nothing exported.",
     )
     e.add_argument("records", help="decision records, JSON Lines (rta demo/replay --records)")
     e.add_argument("--mcap", required=True, metavar="FILE", help="the MCAP file to write")
@@ -32,7 +32,34 @@ def add_parser(sub: Any) -> None:
         metavar="NS",
         help="log time of t_s = 0 [ns since the epoch] (default 0)",
     )
+    e.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="decimate: of the records without an event, switch or fault write every N-th "
+        "(default 1: all)",
+    )
     e.set_defaults(func=run_export)
+    lay = s.add_parser("layout", help="write the Foxglove layout over the exported channels")
+    lay.add_argument("--out", default="rta-layout.json", help="file to write (default: "
+                     "rta-layout.json; - for standard output)")
+    lay.set_defaults(func=run_layout)
+
+
+def run_layout(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .mcap_export import layout_json
+
+    text = layout_json()
+    if args.out == "-":
+        sys.stdout.write(text)
+        return 0
+    Path(args.out).write_text(text, "utf-8")
+    print(f"wrote {args.out}: import it in Foxglove (Layouts, Import from file), then open "
+          "an MCAP file from rta records export, rta replay --mcap or rta eval demo --mcap")
+    return 0
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -44,7 +71,11 @@ def run_export(args: argparse.Namespace) -> int:
         print(f"rta records export: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = export_file(args.records, args.mcap, start_ns=args.start_ns)
+        if args.every < 1:
+            print("rta records export: --every must be >= 1", file=sys.stderr)
+            return 2
+        summary = export_file(args.records, args.mcap, start_ns=args.start_ns,
+                              every=args.every)
     except RtaError as exc:
         print(f"rta records export: {exc}", file=sys.stderr)
         return 2
@@ -55,8 +86,9 @@ def report(summary: Any, path: str, prog: str) -> int:
     """Print what an export wrote; the exit code (0 all, 1 some skipped, 2 none)."""
     span = summary.span_s
     where = f" over {span[0]:g}-{span[1]:g} s" if span else ""
+    cut = f" ({summary.decimated} quiet ones left out)" if summary.decimated else ""
     print(
-        f"wrote {path}: {summary.written} of {summary.records} records{where}, "
+        f"wrote {path}: {summary.written} of {summary.records} records{where}{cut}, "
         f"{sum(summary.messages.values())} messages on {len(summary.messages)} channels"
     )
     for p in summary.problems:

@@ -16,7 +16,8 @@ without any extension), at log time ``start_ns + t_s`` [ns]:
 ``/rta/inputs``      speed, the scene features, the age of every input
 ===================  ===========================================================
 
-``docs/foxglove/rta-layout.json`` is a Foxglove layout over these channels. The export is
+A Foxglove layout over these channels ships with the package (:func:`layout_json`; ``rta
+records layout --out FILE`` writes it). The export is
 pure: records in, MCAP out; :func:`export_file` reads a JSON Lines file with
 :func:`rta_sdk._records.read_records`, :class:`McapRecordSink` takes the lines of a
 :class:`~rta_sdk._records.RecordWriter` as they are written (``RecordWriter(sink)``), so a
@@ -148,6 +149,14 @@ class ExportSummary:
     messages: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CHANNELS, 0))
     problems: list[str] = field(default_factory=list)  # the first skips, with why
     span_s: tuple[float, float] | None = None
+    decimated: int = 0  # quiet records left out by ``every`` (not problems)
+
+
+def notable(record: Mapping[str, Any]) -> bool:
+    """A record with an event, a switch, a fault, a control action or a shadow: never
+    decimated."""
+    return bool(record.get("events") or record.get("switched") or record.get("fault")
+                or record.get("control_action") or record.get("shadow"))
 
 
 class McapExport:
@@ -292,9 +301,14 @@ def _unplaceable(record: Mapping[str, Any]) -> str | None:
 
 
 def export_records(
-    records: Iterable[Mapping[str, Any]], path: str | Path, *, start_ns: int = 0
+    records: Iterable[Mapping[str, Any]], path: str | Path, *, start_ns: int = 0,
+    every: int = 1,
 ) -> ExportSummary:
-    """Write ``records`` to the MCAP file ``path`` (replaced)."""
+    """Write ``records`` to the MCAP file ``path`` (replaced). ``every`` > 1 decimates: of
+    the records without an event, switch, fault or control action (:func:`notable`) only
+    every ``every``-th is written (counted in ``decimated``); the notable ones always are."""
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise RtaError(f"every must be an integer >= 1, got {every!r}")
     p = Path(path)
     try:
         fh = open(p, "wb")
@@ -302,8 +316,15 @@ def export_records(
         raise RtaError(f"{p}: cannot write the MCAP file ({exc.strerror or exc})") from exc
     with fh:
         ex = McapExport(fh, start_ns=start_ns)
+        quiet = 0
         try:
             for r in records:
+                if every > 1 and isinstance(r, Mapping) and not notable(r):
+                    quiet += 1
+                    if (quiet - 1) % every:
+                        ex.summary.records += 1
+                        ex.summary.decimated += 1
+                        continue
                 ex.add(r)
         finally:
             summary = ex.close()
@@ -311,14 +332,14 @@ def export_records(
 
 
 def export_file(
-    records_path: str | Path, mcap_path: str | Path, *, start_ns: int = 0
+    records_path: str | Path, mcap_path: str | Path, *, start_ns: int = 0, every: int = 1
 ) -> ExportSummary:
     """A JSON Lines records file (``--records`` of rta demo, replay, the bridge) as MCAP.
     Raises RtaError for an unreadable file or a line that is not a record."""
     src = Path(records_path)
     if not src.is_file():
         raise RtaError(f"{src}: no such records file")
-    return export_records(read_records(src), mcap_path, start_ns=start_ns)
+    return export_records(read_records(src), mcap_path, start_ns=start_ns, every=every)
 
 
 class McapRecordSink:
@@ -386,3 +407,12 @@ def read_channels(path: str | Path) -> dict[str, list[tuple[int, dict[str, Any]]
             out.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
     return out
 
+
+LAYOUT_RESOURCE = "foxglove-layout.json"
+
+
+def layout_json() -> str:
+    """The Foxglove layout over the channels above (a package resource)."""
+    from importlib import resources
+
+    return resources.files(__package__).joinpath("data", LAYOUT_RESOURCE).read_text("utf-8")
