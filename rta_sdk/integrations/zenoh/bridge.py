@@ -39,7 +39,7 @@ from rta_sdk.adapters import ModelSet, RecordWriter, read_toml
 
 from .codec import JsonWire, WireFormat
 from .config import TRANSPORTS_GROUP, BridgeConfig, exposed_endpoints
-from .core import OBSERVATION, BridgeCore
+from .core import LOCK, OBSERVATION, BridgeCore
 from .wire import encode
 
 # a controller id is one chunk of a key expression
@@ -177,6 +177,20 @@ class JsonTransport:
                 core.errors.append(f"command callback: {type(exc).__name__}: {exc}"[:250])
 
         self._entities.append(session.declare_subscriber(k.observation, on_obs))
+        if self.cfg.lock.key:
+
+            def on_lock(sample: Any) -> None:
+                try:
+                    payload = sample.payload
+                    n = len(payload)
+                    if n > max_bytes:
+                        core.offer_oversized(LOCK, n)
+                        return
+                    core.offer_lock(payload.to_bytes())
+                except Exception as exc:  # policy: a callback never raises into zenoh
+                    core.errors.append(f"lock callback: {type(exc).__name__}: {exc}"[:250])
+
+            self._entities.append(session.declare_subscriber(self.cfg.lock.key, on_lock))
         # one subscription for the whole prefix: commands of every controller, and anything
         # else published there is counted as an unknown key rather than silently unseen
         self._entities.append(session.declare_subscriber(f"{prefix}**", on_cmd))

@@ -65,6 +65,15 @@ monitors = ["occlusion"]
 # published on the output key when the safety controller's own commands are stale
 payload = '{"type": "stop", "decel_mps2": 3.0}'
 
+[lock]
+# a lock / e-stop input (docs/bridge.md, "Lock"): while locked the safety controller drives,
+# forced at once and held until released, over every other input
+key = ""                         # empty: no lock input; e.g. "rta/operator/lock" (rta.lock v1)
+max_age_ms = 0.0                 # 0: latched (locked until an unlock message); > 0: a
+                                 # heartbeat: no lock message for this long counts as locked
+publish = "safety"               # while locked: "safety" forwards the safety controller's
+                                 # commands; "fallback" publishes the fallback payload
+
 [arbiter]
 config = ""                      # arbiter TOML (empty: the defaults); an empty
                                  # switching.initial_controller means the safety controller
@@ -130,6 +139,13 @@ class FallbackConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LockConfig:
+    key: str = ""
+    max_age_ms: float = 0.0
+    publish: Literal["safety", "fallback"] = "safety"
+
+
+@dataclass(frozen=True, slots=True)
 class ArbiterSection:
     config: str = ""
     records_path: str = ""
@@ -144,6 +160,7 @@ class BridgeConfig:
     clock: ClockConfig = field(default_factory=ClockConfig)
     observation: ObservationSection = field(default_factory=ObservationSection)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    lock: LockConfig = field(default_factory=LockConfig)
     arbiter: ArbiterSection = field(default_factory=ArbiterSection)
     # the transport plug-ins' sections, by plug-in name: a top-level table named like a
     # plug-in of the entry-point group rta_sdk.bridge_transports (``[ros2]``: docs/ros2.md)
@@ -215,6 +232,11 @@ def load_bridge_config(path: str | Path | None) -> BridgeConfig:
         errs.append("limits.max_payload_bytes: must be >= 64")
     if lim.max_depth < 1:
         errs.append("limits.max_depth: must be >= 1")
+    if not 0 <= cfg.lock.max_age_ms <= 60_000:  # NaN fails too
+        errs.append(f"lock.max_age_ms: must be in [0, 60000] (0: latched), got "
+                    f"{cfg.lock.max_age_ms!r}")
+    if cfg.lock.key and cfg.lock.key in (cfg.keys.observation, cfg.keys.output):
+        errs.append(f"lock.key: {cfg.lock.key!r} is already the observation or output key")
     open_ = exposed_endpoints(cfg)
     if open_ and not cfg.zenoh.config_file and not cfg.zenoh.allow_open_network:
         errs.append(

@@ -43,9 +43,10 @@ from rta_sdk.adapters import SYSTEM_CLOCK, AdapterLoop, Clock, InputConfig, Reco
 from .codec import Codec, InboundLike, JsonWire, ObservationLike, WireFormat
 from .config import BridgeConfig
 from .sequence import Admission, SeqTracker
-from .wire import WireError
+from .wire import LockMsg, WireError, decode_lock
 
 OBSERVATION = "observation"  # the observation's input name (freshness, sequence, counters)
+LOCK = "lock"  # the lock / e-stop input's name (sequence, counters)
 MAX_UNKNOWN_KEYS = 16  # distinct unknown keys remembered by name in the status
 
 
@@ -136,6 +137,24 @@ class CommandsCheck:
         return Assessment(Verdict.OK, 0.0, "commands fresh")
 
 
+class LockCheck:
+    """CRITICAL while the lock input says locked (or, with a heartbeat, has not said
+    unlocked recently enough): the safety controller then drives, at once, until released."""
+
+    def __init__(self, core: BridgeCore) -> None:
+        self._core = core
+
+    @property
+    def name(self) -> str:
+        return "lock"
+
+    def check(self, state: State, now_s: float) -> Assessment:
+        why = self._core.locked()
+        if why is not None:
+            return Assessment(Verdict.CRITICAL, -1.0, why)
+        return Assessment(Verdict.OK, 0.0, "unlocked")
+
+
 class BridgeCore(AdapterLoop):
     """Inputs, arbiter, outputs. ``output`` publishes one output message (bytes);
     ``records`` receives the arbiter's decision records; ``clock`` is the base clock (with
@@ -172,10 +191,18 @@ class BridgeCore(AdapterLoop):
         self._cmd_max_ns = {c: int(ms * 1e6) for c, ms in self.command_max_age_ms.items()}
         self._obs_max_ns = int(lim.observation_max_age_ms * 1e6)
         self._period_ns = int(1e9 / lim.rate_hz)
+        lk = cfg.lock
+        self._lock_key = lk.key
+        self._lock_max_ns = int(lk.max_age_ms * 1e6)
+        self._lock_fallback = lk.publish == "fallback"
+        self._lock_state: tuple[int, LockMsg] | None = None
+        checks: list[Any] = [CommandsCheck(self)]
+        if lk.key:
+            checks.append(LockCheck(self))
         super().__init__(Arbiter(
             self.arbiter_cfg,
             schema=schema,
-            checks=[CommandsCheck(self)],
+            checks=checks,
             clock=self.clock,
             records=records,
         ))
@@ -197,6 +224,7 @@ class BridgeCore(AdapterLoop):
         self._part_buf: dict[str, deque[tuple[int, Any]]] = {
             p: deque(maxlen=lim.ring_size) for p in self.parts
         }
+        self._lock_buf: deque[tuple[int, Any]] = deque(maxlen=lim.ring_size)
         self._dirty: list[str] = []  # keys with buffered messages, in arrival order
         self.closed = False
         self.dropped: Counter[str] = Counter()
@@ -211,6 +239,7 @@ class BridgeCore(AdapterLoop):
             {OBSERVATION: SeqTracker(self._obs_max_ns)}
             | {p: SeqTracker(int(self.wire.parts[p] * 1e6)) for p in self.parts}
             | {c: SeqTracker(self._cmd_max_ns[c]) for c in self.controllers}
+            | ({LOCK: SeqTracker(max(self._lock_max_ns, 1_000_000_000))} if lk.key else {})
         )
         self._obs: ObservationLike | None = None
         self._obs_rx = 0
@@ -250,6 +279,10 @@ class BridgeCore(AdapterLoop):
             return
         self._offer(buf, name, data)
 
+    def offer_lock(self, data: Any) -> None:
+        """A message on the lock key (rta.lock v1)."""
+        self._offer(self._lock_buf, LOCK, data)
+
     def offer_unknown(self, key: str) -> None:
         """A message on a key under the command prefix that names no controller's command."""
         with self._buf_lock:
@@ -274,7 +307,7 @@ class BridgeCore(AdapterLoop):
             self.last_oversized[name] = f"{reason}: {detail}"[:300]
 
     def _kind(self, name: str) -> str:
-        if name == OBSERVATION or name in self._part_buf:
+        if name in (OBSERVATION, LOCK) or name in self._part_buf:
             return name
         return "command"
 
@@ -329,10 +362,14 @@ class BridgeCore(AdapterLoop):
                 obs: list[tuple[int, Any]] = []
                 cmds = []
                 parts = []
+                locks: list[tuple[int, Any]] = []
                 for name in dirty:
                     if name == OBSERVATION:
                         obs = list(self._obs_buf)
                         self._obs_buf.clear()
+                    elif name == LOCK:
+                        locks = list(self._lock_buf)
+                        self._lock_buf.clear()
                     elif name in self._part_buf:
                         b = self._part_buf[name]
                         parts.append((name, list(b)))
@@ -341,6 +378,13 @@ class BridgeCore(AdapterLoop):
                         b = self._cmd_buf[name]
                         cmds.append((name, list(b)))
                         b.clear()
+            if locks:
+                # the lock first, over everything: a change of state is a step at once
+                before = self.locked()
+                for rx, data in locks:
+                    self._guard(self._accept_lock, LOCK, rx, data)
+                if (self.locked() is None) != (before is None):
+                    self._step(self.clock.now_ns(), "lock")
             for c, items in cmds:
                 new = sum(self._guard(self._accept_command, c, rx, data) for rx, data in items)
                 d = self.decision
@@ -389,6 +433,37 @@ class BridgeCore(AdapterLoop):
         if prev is None or prev[0] <= rx:
             self._cmd[c] = (rx, msg)
         return True
+
+    def _accept_lock(self, name: str, rx: int, data: Any) -> bool:
+        msg = decode_lock(data, self.cfg.limits.max_payload_bytes)
+        tracker = self._seq[LOCK]
+        if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
+            raise WireError("out-of-order", f"lock: seq {msg.seq} after "
+                            f"{tracker.snapshot()['seq']}")
+        tracker.commit(msg.session, msg.seq, rx)
+        prev = self._lock_state
+        if prev is None or prev[0] <= rx:
+            self._lock_state = (rx, msg)
+        self.counts["lock:locked" if msg.locked else "lock:unlocked"] += 1
+        return True
+
+    def locked(self, now: int | None = None) -> str | None:
+        """Why the lock holds the safety controller now; None when unlocked (or no lock
+        input is configured)."""
+        if not self._lock_key:
+            return None
+        t = self._now if now is None else now
+        st = self._lock_state
+        if self._lock_max_ns > 0:
+            limit = self._lock_max_ns / 1e6
+            if st is None:
+                return f"lock heartbeat: nothing received on {self._lock_key} yet"
+            if t - st[0] > self._lock_max_ns:
+                return (f"lock heartbeat: the last message is {(t - st[0]) / 1e6:.0f} ms "
+                        f"old (max {limit:g} ms)")
+        if st is not None and st[1].locked:
+            return f"locked by {st[1].source or 'the lock input'}"
+        return None
 
     def _accept_part(self, p: str, rx: int, data: Any) -> bool:
         msg = self.codec.part(p, data)
@@ -514,7 +589,11 @@ class BridgeCore(AdapterLoop):
             item = self._cmd.get(c)
             fresh = item is not None and now - item[0] <= self._cmd_max_ns[c]
             ctl: str | None
-            if item is not None and fresh:
+            if self._lock_fallback and self.locked(now) is not None:
+                # locked with publish = "fallback": the fallback payload (e.g. a stop)
+                fresh = False
+                ctl, src, body = None, None, self.codec.fallback
+            elif item is not None and fresh:
                 cmd = item[1]
                 ctl, src, body = c, cmd.seq, cmd.body
             else:
@@ -591,6 +670,16 @@ class BridgeCore(AdapterLoop):
                 "processing_us": {},
                 "uptime_s": now / 1e9,
             }
+            if self._lock_key:
+                ls = self._lock_state
+                why = self.locked(now)
+                st["lock"] = {
+                    "key": self._lock_key,
+                    "locked": why is not None,
+                    "why": why,
+                    "source": None if ls is None else ls[1].source,
+                    "age_ms": None if ls is None else (now - ls[0]) / 1e6,
+                }
         # sorted outside the lock: the hot path does not wait for the status
         st["processing_us"] = {k: _percentiles_us(sorted(v)) for k, v in took.items()}
         return st

@@ -63,6 +63,8 @@ OBSERVATION_FIELDS = frozenset(
 )
 OBSERVATION_FIELDS_V2 = OBSERVATION_FIELDS | KINEMATICS_FIELDS
 COMMAND_FIELDS = frozenset({"v", "controller", "seq", "stamp_ns", "session", "command"})
+LOCK_FIELDS = frozenset({"v", "seq", "stamp_ns", "session", "locked", "source"})
+LOCK_SOURCE_MAX_CHARS = 64
 _VERDICTS = {v.name: v for v in Verdict}
 _FMAX = sys.float_info.max
 
@@ -391,6 +393,34 @@ def decode_command(payload: bytes, max_bytes: int, controller: str, max_depth: i
     except Exception as exc:  # e.g. an integer orjson decodes but will not encode
         raise WireError("out-of-range", f"command not re-encodable ({_short(str(exc))})") from None
     return CommandMsg(controller, seq, stamp, session, text)
+
+
+class LockMsg(NamedTuple):
+    """rta.lock v1: ``locked`` true forces the safety controller until a message with
+    false; ``source`` names who (an operator console, an e-stop button)."""
+
+    seq: int
+    session: str | None
+    locked: bool
+    source: str
+
+
+def decode_lock(payload: bytes, max_bytes: int) -> LockMsg:
+    obj = _load(payload, max_bytes)
+    _fields(obj, LOCK_FIELDS)
+    seq = _count(obj, "seq")
+    if "stamp_ns" in obj:
+        _count(obj, "stamp_ns")
+    session = _session(obj.get("session"))
+    locked = obj.get("locked")
+    if type(locked) is not bool:
+        raise WireError("missing-field" if locked is None else "wrong-type",
+                        f"locked must be true or false, got {_short(locked)}")
+    source = obj.get("source", "")
+    if type(source) is not str or len(source) > LOCK_SOURCE_MAX_CHARS:
+        raise WireError("wrong-type", f"source must be a string of at most "
+                        f"{LOCK_SOURCE_MAX_CHARS} characters, got {_short(source)}")
+    return LockMsg(seq, session, locked, source)
 
 
 def _depth_at_most(root: dict[str, Any], max_depth: int) -> None:
