@@ -191,6 +191,8 @@ def test_the_foxglove_layout_reads_what_the_export_writes(demo, tmp_path) -> Non
         paths += [p["value"] for p in cfg.get("paths", [])]
         if "topicPath" in cfg:
             paths.append(cfg["topicPath"])
+        if "imageMode" in cfg:  # the Image panel: the camera channel (rta sim demo --mcap)
+            assert cfg["imageMode"]["imageTopic"] == "/rta/camera"
     assert len(paths) >= 10
     for p in paths:
         topic, *fields = p.split(".")
@@ -239,3 +241,24 @@ def test_the_layout_is_a_package_resource_written_by_a_command(tmp_path, capsys)
     assert "Import" in capsys.readouterr().out
     assert rta(["records", "layout", "--out", "-"]) == 0
     assert json.loads(capsys.readouterr().out) == json.loads(LAYOUT.read_text())
+
+
+def test_camera_frames_go_out_as_foxglove_compressed_images(tmp_path) -> None:
+    import base64
+
+    from mcap.reader import make_reader
+
+    png = b"\x89PNG\r\n\x1a\n" + bytes(range(40))
+    recs = [{"t_s": 0.1 * i, "controller": "performant", "events": []} for i in range(5)]
+    out = tmp_path / "cam.mcap"
+    s = export_records(recs, out, images=[(0.1, png), (0.2, png), (float("nan"), png)])
+    assert s.messages["/rta/camera"] == 2 and s.images_skipped == 1
+    ch = read_channels(out)["/rta/camera"]
+    assert [t for t, _ in ch] == [100_000_000, 200_000_000]
+    msg = ch[0][1]
+    assert base64.b64decode(msg["data"]) == png and msg["format"] == "png"
+    assert msg["timestamp"] == {"sec": 0, "nsec": 100_000_000}
+    with open(out, "rb") as fh:
+        schemas = {sch.name for sch, c, _ in make_reader(fh).iter_messages()
+                   if c.topic == "/rta/camera"}
+    assert schemas == {"foxglove.CompressedImage"}

@@ -72,9 +72,25 @@ def test_the_demo_gif_and_its_camera_summary(tmp_path: Path, capsys) -> None:
     route.write_text(json.dumps({"name": "short", "segments": [
         {"family": "highway", "lanes": 3, "density": 3, "length_m": 150}]}))
     gif = tmp_path / "demo.gif"
-    argv = ["sim", "demo", "--route", str(route), "--fault", "intermittent", "--gif", str(gif)]
+    mcap = tmp_path / "demo.mcap"
+    argv = ["sim", "demo", "--route", str(route), "--fault", "intermittent", "--gif", str(gif),
+            "--mcap", str(mcap)]
     assert main(argv) == 0
     out = capsys.readouterr().out
+    # the MCAP: a record per step and the camera frame of each step that had one, as PNG
+    pytest.importorskip("mcap")
+    import base64
+    import io
+
+    from rta_sdk.integrations.ros2.mcap_export import read_channels
+
+    ch = read_channels(mcap)
+    cams, steps = ch["/rta/camera"], ch["/rta/controller"]
+    assert 0 < len(cams) <= len(steps)
+    first = Image.open(io.BytesIO(base64.b64decode(cams[0][1]["data"])))
+    assert first.format == "PNG" and first.size[0] > 8
+    step_times = {t for t, _ in steps}
+    assert all(t in step_times for t, _ in cams)  # each frame at its step's time
     line = next(x for x in out.splitlines() if x.startswith("camera: "))
     assert "lens fault(s)" in line and "dropout(s)" in line and "[]" not in line
     im = Image.open(gif)

@@ -14,6 +14,9 @@ without any extension), at log time ``start_ns + t_s`` [ns]:
 ``/rta/scores``      per controller ``{performance, collision, in_domain}``, from the
                      surrogate (empty when the step had none)
 ``/rta/inputs``      speed, the scene features, the age of every input
+``/rta/camera``      the camera frame of each step, where the source has one (``rta
+                     sim demo --mcap``): ``foxglove.CompressedImage`` (PNG, base64 in
+                     JSON), for Foxglove's Image panel
 ===================  ===========================================================
 
 A Foxglove layout over these channels ships with the package (:func:`layout_json`; ``rta
@@ -137,6 +140,25 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
 }
 CHANNELS = tuple(SCHEMAS)
+# camera frames, where the source has them (the testbed's rta sim demo): Foxglove's
+# CompressedImage in its JSON form (bytes as base64), one topic per camera
+IMAGE_SCHEMA = (
+    "foxglove.CompressedImage",
+    {
+        "type": "object",
+        "title": "foxglove.CompressedImage",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+            },
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string"},
+        },
+    },
+)
+IMAGE_FORMATS = ("png", "jpeg", "webp")
 
 
 @dataclass(slots=True)
@@ -150,6 +172,7 @@ class ExportSummary:
     problems: list[str] = field(default_factory=list)  # the first skips, with why
     span_s: tuple[float, float] | None = None
     decimated: int = 0  # quiet records left out by ``every`` (not problems)
+    images_skipped: int = 0  # camera frames without a finite time or in another format
 
 
 def notable(record: Mapping[str, Any]) -> bool:
@@ -186,6 +209,36 @@ class McapExport:
             )
         self._meta: dict[str, str] = {}
         self._closed = False
+        self._image_schema: int | None = None
+
+    def add_image(self, t_s: float, data: bytes, *, topic: str = "/rta/camera",
+                  frame_id: str = "camera", fmt: str = "png") -> bool:
+        """One camera frame (already compressed: ``fmt`` png, jpeg or webp) at ``t_s`` on
+        ``topic`` as foxglove.CompressedImage; False (and counted) for a frame without a
+        finite time or with another format."""
+        s = self.summary
+        if not (isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= -self.start_ns
+                / 1e9) or fmt not in IMAGE_FORMATS or not isinstance(data, (bytes, bytearray)):
+            s.images_skipped += 1
+            return False
+        if topic not in self._channels:
+            if self._image_schema is None:
+                name, schema = IMAGE_SCHEMA
+                self._image_schema = self._writer.register_schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._image_schema)
+        log_ns = self.start_ns + round(t_s * 1e9)
+        import base64
+
+        body = {"timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
+                "frame_id": frame_id, "data": base64.b64encode(bytes(data)).decode("ascii"),
+                "format": fmt}
+        self._writer.add_message(self._channels[topic], log_time=log_ns,
+                                 data=json.dumps(body, separators=(",", ":")).encode(),
+                                 publish_time=log_ns)
+        s.messages[topic] = s.messages.get(topic, 0) + 1
+        return True
 
     def add(self, record: Mapping[str, Any]) -> bool:
         """Write one record on every channel; False (and counted) when it is skipped."""
@@ -302,7 +355,7 @@ def _unplaceable(record: Mapping[str, Any]) -> str | None:
 
 def export_records(
     records: Iterable[Mapping[str, Any]], path: str | Path, *, start_ns: int = 0,
-    every: int = 1,
+    every: int = 1, images: Iterable[tuple[float, bytes]] = (),
 ) -> ExportSummary:
     """Write ``records`` to the MCAP file ``path`` (replaced). ``every`` > 1 decimates: of
     the records without an event, switch, fault or control action (:func:`notable`) only
@@ -326,20 +379,24 @@ def export_records(
                         ex.summary.decimated += 1
                         continue
                 ex.add(r)
+            for t_s, data in images:  # (t_s, PNG bytes): the camera on /rta/camera
+                ex.add_image(t_s, data)
         finally:
             summary = ex.close()
     return summary
 
 
 def export_file(
-    records_path: str | Path, mcap_path: str | Path, *, start_ns: int = 0, every: int = 1
+    records_path: str | Path, mcap_path: str | Path, *, start_ns: int = 0, every: int = 1,
+    images: Iterable[tuple[float, bytes]] = (),
 ) -> ExportSummary:
     """A JSON Lines records file (``--records`` of rta demo, replay, the bridge) as MCAP.
     Raises RtaError for an unreadable file or a line that is not a record."""
     src = Path(records_path)
     if not src.is_file():
         raise RtaError(f"{src}: no such records file")
-    return export_records(read_records(src), mcap_path, start_ns=start_ns, every=every)
+    return export_records(read_records(src), mcap_path, start_ns=start_ns, every=every,
+                          images=images)
 
 
 class McapRecordSink:

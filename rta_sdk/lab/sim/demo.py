@@ -180,17 +180,33 @@ def run_demo(route: str, config: str, fault: str, seed: int,
     per step) and their MCAP export when asked for. Returns an exit code."""
     with tempfile.TemporaryDirectory() as tmp:
         path = records or (str(Path(tmp) / "records.jsonl") if mcap else None)
-        code = _drive(route, config, fault, seed, weather, gif, every, models_dir, path)
+        frames: list[tuple[float, bytes]] | None = [] if mcap else None
+        code = _drive(route, config, fault, seed, weather, gif, every, models_dir, path,
+                      frames)
         if mcap and path:
             from rta_sdk.adapters import export_records
 
-            code = max(code, export_records(path, mcap, "rta sim demo"))
+            # the records, and the camera frame of every step on /rta/camera
+            code = max(code, export_records(path, mcap, "rta sim demo", images=frames or ()))
     return code
+
+
+def png(image: np.ndarray) -> bytes:
+    """A camera frame (H x W x 3, uint8) as PNG bytes."""
+    import io
+
+    from rta_sdk._errors import require_extra
+
+    pil: Any = require_extra("PIL.Image", "plot")
+    buf = io.BytesIO()
+    pil.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
 
 
 def _drive(route: str, config: str, fault: str, seed: int,
            weather: tuple[float, float, float], gif: str, every: int,
-           models_dir: str | None, records: str | None) -> int:
+           models_dir: str | None, records: str | None,
+           frames: list[tuple[float, bytes]] | None = None) -> int:
     overrides: tuple[tuple[str, Any], ...] = ()
     if records:  # the arbiter's own writer: one record per step, closed with the arbiter
         overrides = (("records", {"path": records, "every_step": True, "mode": "truncate"}),)
@@ -230,6 +246,8 @@ def _drive(route: str, config: str, fault: str, seed: int,
             last.update(controller=d.controller, shadow=d.shadow, reason=d.reason.value)
         if anim is not None:
             anim(fr)
+        if frames is not None and fr.image is not None:
+            frames.append((fr.decision.t_s, png(fr.image)))  # at its decision's time
 
     try:
         res = ep.run(on_step)
