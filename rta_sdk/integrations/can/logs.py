@@ -261,6 +261,12 @@ class LogFile:
         level = logger.level
         if logger.getEffectiveLevel() > logging.INFO:
             logger.setLevel(logging.INFO)
+        # asammdf logs what it cannot read of a damaged MF4 with its traceback through its
+        # own handler: collected here instead (the user gets one line per problem)
+        mdf_cap = _Captured()
+        mdf = logging.getLogger("asammdf")
+        mdf_saved = (list(mdf.handlers), mdf.propagate)
+        mdf.handlers, mdf.propagate = [mdf_cap], False
         try:
             reader: Any
             if self.compressed:
@@ -291,8 +297,16 @@ class LogFile:
         finally:
             logger.removeHandler(cap)
             logger.setLevel(level)
+            mdf.handlers, mdf.propagate = mdf_saved
             self.skipped_lines += cap.count
             self.skipped_examples += [f"python-can: {x}" for x in cap.messages]
+            for msg in mdf_cap.messages:
+                first = (msg.splitlines()[0] if msg else "an error").split("Traceback")[0]
+                first = first.rstrip(": ") or "an error"
+                self.problems.append(f"{self.path}: the MF4 reader (asammdf) reported: "
+                                     f"{first[:160]}")
+            if mdf_cap.count > len(mdf_cap.messages):
+                self.problems.append(f"{self.path}: ... {mdf_cap.count} MF4 reader errors in all")
 
     def _check_truncation(self) -> None:
         text = self.format in ("candump", "csv", "asc", "trc") and not self.compressed
