@@ -177,20 +177,6 @@ class JsonTransport:
                 core.errors.append(f"command callback: {type(exc).__name__}: {exc}"[:250])
 
         self._entities.append(session.declare_subscriber(k.observation, on_obs))
-        if self.cfg.lock.key:
-
-            def on_lock(sample: Any) -> None:
-                try:
-                    payload = sample.payload
-                    n = len(payload)
-                    if n > max_bytes:
-                        core.offer_oversized(LOCK, n)
-                        return
-                    core.offer_lock(payload.to_bytes())
-                except Exception as exc:  # policy: a callback never raises into zenoh
-                    core.errors.append(f"lock callback: {type(exc).__name__}: {exc}"[:250])
-
-            self._entities.append(session.declare_subscriber(self.cfg.lock.key, on_lock))
         # one subscription for the whole prefix: commands of every controller, and anything
         # else published there is counted as an unknown key rather than silently unseen
         self._entities.append(session.declare_subscriber(f"{prefix}**", on_cmd))
@@ -368,8 +354,26 @@ class Bridge:
         core.wake = self._wake.set
         self.core = core
         self.transport.open_inputs(s, core)
+        if self.cfg.lock.key:
+            # the lock is a plain Zenoh key (rta.lock v1, JSON) with either transport: the
+            # e-stop reaches the bridge whatever carries the commands
+            self._entities.append(s.declare_subscriber(self.cfg.lock.key, self._on_lock))
         self._entities.append(s.declare_queryable(k.status, self._on_query))
         self._token = s.liveliness().declare_token(k.liveliness)
+
+    def _on_lock(self, sample: Any) -> None:
+        core = self.core
+        if core is None:
+            return
+        try:
+            payload = sample.payload
+            n = len(payload)
+            if n > self.cfg.limits.max_payload_bytes:  # never copied out of the transport
+                core.offer_oversized(LOCK, n)
+                return
+            core.offer_lock(payload.to_bytes())
+        except Exception as exc:  # policy: a callback never raises into zenoh
+            core.errors.append(f"lock callback: {type(exc).__name__}: {exc}"[:250])
 
     def _on_query(self, query: Any) -> None:
         try:
