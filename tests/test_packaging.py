@@ -102,6 +102,10 @@ def test_sdist_contents(dist: Path) -> None:
     rel = {n.split("/", 1)[1] for n in names if "/" in n}
     assert {"LICENSE", "NOTICE", "README.md", "pyproject.toml"} <= rel
     assert "rta_sdk/models/surrogate.onnx" in rel and "tests/conftest.py" in rel
+    # what the tests read besides the package (issue 32: 9 tests failed in an unpacked sdist)
+    assert {"docs/configuration.md", "docs/bridge.md", "examples/embed_minimal.py",
+            "docs/ros2/rta_msgs/msg/Scene.msg"} <= rel
+    assert not [n for n in rel if n.startswith(("docs/results/", "docs/img/"))]
     assert not [n for n in rel if n.endswith(FORBIDDEN) or n.startswith(("mutants/", ".venv"))]
 
 

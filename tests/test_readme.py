@@ -81,6 +81,9 @@ def test_every_relative_link_in_the_docs_resolves() -> None:
         pytest.skip("docs/ is not shipped in the sdist")
     pages = [README, root / "CHANGELOG.md", *root.glob("docs/*.md"),
              *root.glob("rta_sdk/models/**/*.md")]
+    # the sdist ships the docs' text but not the result tables and images (MANIFEST.in):
+    # links into those folders are checked only where they are there (a checkout)
+    absent = [d for d in (root / "docs" / "results", root / "docs" / "img") if not d.is_dir()]
     broken = []
     for md in pages:
         text = re.sub(r"```.*?```", "", md.read_text(encoding="utf-8"), flags=re.S)
@@ -88,6 +91,9 @@ def test_every_relative_link_in_the_docs_resolves() -> None:
             target = link.split("#", 1)[0]
             if not target or link.startswith(("http:", "https:", "mailto:")):
                 continue
-            if not (md.parent / target).exists():
+            path = (md.parent / target).resolve()
+            if any(path.is_relative_to(d.resolve()) for d in absent):
+                continue
+            if not path.exists():
                 broken.append(f"{md.relative_to(root)}: {link}")
     assert len(pages) > 10 and not broken, broken
