@@ -39,25 +39,38 @@ ABSURD_TIMES = ("inf", "-inf", "nan", "1e400", "1e12", "-1e12", "999999999999999
                 "0x10", "1.5.3", "")
 
 
-def write_seed(folder: Path, suffix: str, n: int = 60, seed: int = 0) -> Path:
-    """A valid drive of ``n`` frames (a speed message at 10 Hz and some others) in
-    ``suffix``'s format, written by python-can."""
+def sample_messages(n: int = 120) -> list[Any]:
+    """The first ``n`` frames of the shipped Toyota sample drive (python-can messages): a
+    seed the Toyota map decodes, so that a clean replay of it says nothing."""
+    from importlib import resources
+
     import can
 
-    rng = random.Random(seed)
+    sample = resources.files("rta_sdk.integrations.can").joinpath("data", "samples",
+                                                                   "toyota_speed.log.gz")
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "sample.log"
+        p.write_bytes(gzip.decompress(sample.read_bytes()))
+        out = []
+        for m in can.LogReader(str(p)):
+            out.append(m)
+            if len(out) >= n:
+                break
+    return out
+
+
+def write_seed(folder: Path, suffix: str, n: int = 120, seed: int = 0) -> Path:
+    """A valid drive (the first ``n`` frames of the shipped Toyota sample) in ``suffix``'s
+    format, written by python-can."""
+    import can
+
     path = folder / f"seed{suffix}"
-    msgs = []
-    t = 1_700_000_000.0
-    for i in range(n):
-        t += 0.1
-        fid = (0xB4, 0x1D0, 0x2C1, 0x7E8)[i % 4]
-        data = bytes(rng.randrange(256) for _ in range(8))
-        msgs.append(can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False,
-                                data=data, channel=0))
+    msgs = sample_messages(n)
     gz = suffix.endswith(".gz")
     target = folder / f"seed{suffix[:-3]}" if gz else path
     with can.Logger(str(target)) as w:
         for m in msgs:
+            m.channel = 0
             w.on_message_received(m)
     if gz:
         path.write_bytes(gzip.compress(target.read_bytes()))
@@ -128,7 +141,11 @@ def mutations(seed: bytes, suffix: str, rng: random.Random) -> Iterator[Case]:
         if frames:
             i = rng.choice(frames)
             ln = lines[i].rstrip(b"\r\n")
-            cut = rng.randrange(1, max(len(ln) - 1, 2))
+            # where a cut leaves no valid frame: candump before the '#' (a shorter data field
+            # is a valid, shorter frame), CSV before its last field, elsewhere anywhere
+            end = {".log": ln.find(b"#"), ".csv": ln.rfind(b",")}.get(base, len(ln) - 1)
+            start = len(ln) - len(ln.lstrip()) + 1  # at least one character of the line
+            cut = rng.randrange(start, max(end, start + 1))
             # cut inside the last frame line, at a point that leaves it unparseable
             last = frames[-1]
             tail = lines[last].rstrip(b"\r\n")

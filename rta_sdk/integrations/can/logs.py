@@ -22,6 +22,7 @@ import base64
 import gc
 import gzip
 import logging
+import re
 import struct
 import sys
 from collections.abc import Iterator
@@ -81,6 +82,58 @@ class _Captured(logging.Handler):
             self.messages.append(record.getMessage()[:200])
 
 
+_ASC_TIME = re.compile(r"^\d+\.\d+$")
+_ASC_ID = re.compile(r"^[0-9A-Fa-f]{1,8}x?$")
+_ASC_META = ("date ", "base ", "internal events", "no internal events", "begin triggerblock",
+             "end triggerblock", "version ")
+
+
+def _asc_unexplained(line: str) -> bool:
+    """Whether a line python-can's ASC reader passed over without a frame is damage rather
+    than a header, a comment or another kind of event (those start with a timestamp)."""
+    s = line.strip()
+    if not s or s.startswith("//") or s.lower().startswith(_ASC_META):
+        return False
+    if " Rx " in f" {s} " or " Tx " in f" {s} ":
+        return True  # a frame line that did not make a frame (cut short, damaged)
+    tok = s.split()
+    if not _ASC_TIME.match(tok[0]) or len(tok) == 1:
+        return True  # no timestamp, or nothing but one (a line cut short)
+    if not tok[1].isdigit():
+        return False  # another kind of event ("CAN 1 Status", "J1939TP", ...)
+    # "<t> <channel> [<hex id> [<not a direction>]]": a frame line cut before its direction
+    return len(tok) == 2 or (bool(_ASC_ID.match(tok[2])) and (len(tok) == 3 or tok[3] not in
+                                                             ("Rx", "Tx")))
+
+
+class _Lines:
+    """A text stream that remembers the lines read since :meth:`take` (which lines python-
+    can's ASC reader passed over without a frame: it says nothing about them)."""
+
+    def __init__(self, fh: Any) -> None:
+        self._fh = fh
+        self._pending: list[tuple[int, str]] = []
+        self.n = 0
+        self.last = "\n"
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._fh)
+        self.n += 1
+        self._pending.append((self.n, line))
+        self.last = line
+        return str(line)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._fh, name)
+
+    def take(self) -> list[tuple[int, str]]:
+        out, self._pending = self._pending, []
+        return out
+
+
 class LogFile:
     """One log, checked on opening; :meth:`frames` yields its frames once.
 
@@ -138,6 +191,11 @@ class LogFile:
         self.skipped_lines += 1
         if len(self.skipped_examples) < _MAX_EXAMPLES:
             self.skipped_examples.append(f"line {lineno}: {line.strip()[:80]!r}")
+
+    def _passed_over(self, lines: list[tuple[int, str]]) -> None:
+        for lineno, line in lines:
+            if _asc_unexplained(line):
+                self._skip(lineno, line)
 
     def _text(self) -> IO[str]:
         if self.compressed:
@@ -279,10 +337,22 @@ class LogFile:
                 reader = cls(gzip.open(self.path, mode))
             else:
                 reader = self._open_reader()
+            lines: _Lines | None = None
+            if self.format == "asc":
+                lines = reader.file = _Lines(reader.file)
             n = 0
             try:
                 with reader:
                     for m in reader:
+                        if lines is not None:
+                            self._passed_over(lines.take()[:-1])
+                            if not (m.is_fd or m.is_remote_frame or m.is_error_frame) and \
+                                    m.dlc != len(m.data):
+                                # a frame line cut inside its data: python-can keeps what
+                                # is there under the line's DLC
+                                self._skip(lines.n, f"DLC {m.dlc} with {len(m.data)} data "
+                                           "bytes: " + lines.last)
+                                continue
                         n += 1
                         yield (
                             m.timestamp,
@@ -293,6 +363,12 @@ class LogFile:
                         )
             finally:
                 self.frames_read = n
+                if lines is not None:
+                    self._passed_over(lines.take())
+                    if n and not lines.last.endswith(("\n", "\r")) and self.compressed:
+                        self.problems.append(
+                            f"{self.path}: the last line has no newline: the file was cut "
+                            "short, its last frame may be partial")
                 self._check_truncation()
         finally:
             logger.removeHandler(cap)
