@@ -90,20 +90,21 @@ _ASC_META = ("date ", "base ", "internal events", "no internal events", "begin t
 
 def _asc_unexplained(line: str) -> bool:
     """Whether a line python-can's ASC reader passed over without a frame is damage rather
-    than a header, a comment or another kind of event (those start with a timestamp)."""
+    than a header, a comment or another kind of event (statistics, J1939 transport, chip
+    status: those start with a timestamp and a word after the channel)."""
     s = line.strip()
     if not s or s.startswith("//") or s.lower().startswith(_ASC_META):
         return False
-    if " Rx " in f" {s} " or " Tx " in f" {s} ":
-        return True  # a frame line that did not make a frame (cut short, damaged)
     tok = s.split()
     if not _ASC_TIME.match(tok[0]) or len(tok) == 1:
         return True  # no timestamp, or nothing but one (a line cut short)
     if not tok[1].isdigit():
-        return False  # another kind of event ("CAN 1 Status", "J1939TP", ...)
-    # "<t> <channel> [<hex id> [<not a direction>]]": a frame line cut before its direction
-    return len(tok) == 2 or (bool(_ASC_ID.match(tok[2])) and (len(tok) == 3 or tok[3] not in
-                                                             ("Rx", "Tx")))
+        return False  # another kind of event ("CAN 1 Status", ...)
+    if len(tok) == 2:
+        return True  # "<t> <channel>": cut short
+    # "<t> <channel> <hex id> ...": a CAN frame line that did not make a frame (cut short,
+    # damaged); "<t> <channel> <word> ..." is another kind of event
+    return bool(_ASC_ID.match(tok[2]))
 
 
 class _Lines:
