@@ -50,12 +50,14 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=60_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the rows here (JSON Lines)")
+    ap.add_argument("--families", default=",".join(FAMILIES))
     args = ap.parse_args()
     from rta_sdk.lab.campaigns import make_executor
     from rta_sdk.lab.sim.grid import run_tasks
 
+    fams = tuple(f for f in args.families.split(",") if f)
     tasks = [Task(s, f) for s in range(args.first_seed, args.first_seed + args.seeds)
-             for f in FAMILIES]
+             for f in fams]
     t0 = time.perf_counter()
     bar = tqdm(total=len(tasks), desc="IDM alone", unit="episode")
     rows = run_tasks(one, tasks, args.workers, bar.update,
@@ -66,9 +68,9 @@ def main() -> None:
     fails = [r for r in rows if not r["completed"]]
     lo, hi = clopper_pearson(len(fails), len(rows))
     print(f"# IDM alone, seeds {args.first_seed}-{args.first_seed + args.seeds - 1} x "
-          f"{len(FAMILIES)} families, no fault; {machine()}; {time.perf_counter() - t0:.0f} s\n")
+          f"{len(fams)} families, no fault; {machine()}; {time.perf_counter() - t0:.0f} s\n")
     print("| family | episodes | collisions | timeouts |\n|---|---|---|---|")
-    for fam in FAMILIES:
+    for fam in fams:
         rs = [r for r in rows if r["family"] == fam]
         print(f"| {fam} | {len(rs)} | {sum(bool(r['collision']) for r in rs)} | "
               f"{sum(bool(r['timeout']) for r in rs)} |")
