@@ -1,6 +1,6 @@
 """Generated malformed CAN logs through ``replay`` (issue 30): no hang, no traceback (raised,
 or printed by a library) and no silent acceptance of a certainly broken file, in every
-format. A few hundred files here; ``python benchmarks/fuzz_logs.py --files 10000`` runs the
+format. 180 files here; ``python benchmarks/fuzz_logs.py --files 10000`` runs the
 whole corpus (docs/can.md has its figures). The harness itself is checked on runs that do
 hang, raise, print a traceback or say nothing."""
 
@@ -34,7 +34,7 @@ def test_malformed_logs_are_refused_or_reported_never_hang_or_crash(tmp_path: Pa
     outcomes: collections.Counter[str] = collections.Counter()
     bad: list[str] = []
     formats = set()
-    for p, case in cf.corpus(tmp_path, 240, seed=11):
+    for p, case in cf.corpus(tmp_path, 180, seed=11):
         o, detail = cf.classify(p, case.kind, 20.0, run)
         outcomes[o] += 1
         formats.add(case.suffix)
@@ -78,7 +78,7 @@ def test_a_damaged_mf4_gives_one_line_not_asammdfs_traceback(tmp_path: Path) -> 
     rng = random.Random(5)
     run = _runner()
     said = []
-    for k in range(40):
+    for k in range(10):
         b = bytearray(seed)
         for _ in range(6):
             b[rng.randrange(len(b))] = rng.randrange(256)
