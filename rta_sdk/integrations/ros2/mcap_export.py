@@ -30,6 +30,7 @@ simulation or a replay can write MCAP directly. A record the export cannot place
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 from collections.abc import Iterable, Mapping
@@ -229,8 +230,6 @@ class McapExport:
             self._channels[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=self._image_schema)
         log_ns = self.start_ns + round(t_s * 1e9)
-        import base64
-
         body = {"timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
                 "frame_id": frame_id, "data": base64.b64encode(bytes(data)).decode("ascii"),
                 "format": fmt}

@@ -100,6 +100,21 @@ def zenoh_config(cfg: BridgeConfig) -> Any:
     return c
 
 
+def offer_sample(core: BridgeCore, name: str, sample: Any, max_bytes: int,
+                 offer: Callable[[bytes], None], what: str | None = None) -> None:
+    """A Zenoh sample to ``offer``: a payload over ``max_bytes`` is counted as oversized and
+    never copied out of the transport; nothing raises into zenoh (counted in ``errors``)."""
+    try:
+        payload = sample.payload
+        n = len(payload)
+        if n > max_bytes:
+            core.offer_oversized(name, n)
+            return
+        offer(payload.to_bytes())
+    except Exception as exc:  # policy: a callback never raises into zenoh
+        core.errors.append(f"{what or name} callback: {type(exc).__name__}: {exc}"[:250])
+
+
 class Transport(Protocol):
     """Where and how the bridge's inputs and its output travel. ``open_output`` comes first
     (the core needs the output), ``open_inputs`` once the core exists; ``close`` undeclares
@@ -147,15 +162,7 @@ class JsonTransport:
         max_bytes = self.cfg.limits.max_payload_bytes
 
         def on_obs(sample: Any) -> None:
-            try:
-                payload = sample.payload
-                n = len(payload)
-                if n > max_bytes:  # never copied out of the transport
-                    core.offer_oversized(OBSERVATION, n)
-                    return
-                core.offer_observation(payload.to_bytes())
-            except Exception as exc:  # policy: a callback never raises into zenoh
-                core.errors.append(f"observation callback: {type(exc).__name__}: {exc}"[:250])
+            offer_sample(core, OBSERVATION, sample, max_bytes, core.offer_observation)
 
         prefix = k.command_prefix.rstrip("/") + "/"
         known = {f"{prefix}{c}/command": c for c in self.controllers}
@@ -163,18 +170,15 @@ class JsonTransport:
         def on_cmd(sample: Any) -> None:
             try:
                 key = str(sample.key_expr)
-                c = known.get(key)
-                if c is None:
-                    core.offer_unknown(key)
-                    return
-                payload = sample.payload
-                n = len(payload)
-                if n > max_bytes:
-                    core.offer_oversized(c, n)
-                    return
-                core.offer_command(c, payload.to_bytes())
             except Exception as exc:  # policy: a callback never raises into zenoh
                 core.errors.append(f"command callback: {type(exc).__name__}: {exc}"[:250])
+                return
+            c = known.get(key)
+            if c is None:
+                core.offer_unknown(key)
+                return
+            offer_sample(core, c, sample, max_bytes, lambda b: core.offer_command(c, b),
+                         what="command")
 
         self._entities.append(session.declare_subscriber(k.observation, on_obs))
         # one subscription for the whole prefix: commands of every controller, and anything
@@ -365,15 +369,7 @@ class Bridge:
         core = self.core
         if core is None:
             return
-        try:
-            payload = sample.payload
-            n = len(payload)
-            if n > self.cfg.limits.max_payload_bytes:  # never copied out of the transport
-                core.offer_oversized(LOCK, n)
-                return
-            core.offer_lock(payload.to_bytes())
-        except Exception as exc:  # policy: a callback never raises into zenoh
-            core.errors.append(f"lock callback: {type(exc).__name__}: {exc}"[:250])
+        offer_sample(core, LOCK, sample, self.cfg.limits.max_payload_bytes, core.offer_lock)
 
     def _on_query(self, query: Any) -> None:
         try:
