@@ -67,16 +67,18 @@ def _plain(v: object) -> str:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    from ._monitors.features import FeatureOodDetector, ood_monitor
     from ._monitors.image import BlurMonitor, OcclusionMonitor, load_image
-    from ._monitors.ood import OodConfig, OodDetector
+    from ._monitors.ood import OodDetector
 
-    mon: OcclusionMonitor | BlurMonitor | OodDetector
+    mon: OcclusionMonitor | BlurMonitor | OodDetector | FeatureOodDetector
     if args.kind == "occlusion":
         mon = OcclusionMonitor.as_coded() if args.as_coded else OcclusionMonitor()
     elif args.kind == "blur":
         mon = BlurMonitor()
     else:
-        mon = OodDetector(args.models, OodConfig(tail=args.tail))
+        opts = {"tail": args.tail} if args.tail != "upper" else {}
+        mon = ood_monitor(models_dir=args.models, method=args.ood_method, **opts)
     rows = []
     rc = 0
     for i, path in enumerate(args.images):
@@ -139,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true")
     m.add_argument("--as-coded", action="store_true", help="occlusion: the authors' variant")
     m.add_argument("--tail", choices=("upper", "two-sided"), default="upper", help="ood p-values")
+    m.add_argument("--method", dest="ood_method", choices=("auto", "features", "vae"),
+                   default="auto", help="ood: the feature monitor, the VAE, or auto (features "
+                   "when the model set has them)")
     m.add_argument("--models", default=None, help="models directory (default: shipped)")
     m.set_defaults(func=_cmd_monitor)
 

@@ -172,7 +172,8 @@ BUILTIN: dict[str, str] = {
     "freshness": "rta_sdk._monitors.freshness:FreshnessMonitor",
     "occlusion": "rta_sdk._monitors.image:OcclusionMonitor",
     "blur": "rta_sdk._monitors.image:BlurMonitor",
-    "ood": "rta_sdk._monitors.ood:OodDetector",
+    "ood": "rta_sdk._monitors.features:ood_monitor",
+    "ood-vae": "rta_sdk._monitors.ood:OodDetector",
     "kalman-speed": "rta_sdk._monitors.kalman:SpeedEstimator",
 }
 

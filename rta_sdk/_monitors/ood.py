@@ -141,7 +141,10 @@ class ConformalCusum:
         return out
 
     def step(self, scores: np.ndarray) -> OodStep:
-        p = self.p_values(scores)
+        return self.step_p(self.p_values(scores))
+
+    def step_p(self, p: np.ndarray) -> OodStep:
+        """One frame's p-values (already computed) through the martingale and detector."""
         cfg = self.cfg
         m = smm(p) if cfg.martingale == "smm" else power_martingale(p, cfg.power_eps)
         if cfg.detector == "cusum":
@@ -252,17 +255,21 @@ class OodDetector:
         return self._conformal.step(self.scores(frame))
 
     def assess(self, sample: Any, now_s: float) -> Assessment:
-        st = self.update(sample)
-        cfg = self.cfg
-        if cfg.detector == "cusum":
-            margin = cfg.cusum_tau - st.cusum
-        else:
-            margin = math.log10(cfg.threshold) - math.log10(max(st.martingale, 1e-300))
-        if st.alarm:
-            v = Verdict.CRITICAL
-        elif cfg.detector == "cusum" and st.cusum > 0.5 * cfg.cusum_tau:
-            v = Verdict.WARNING
-        else:
-            v = Verdict.OK
-        log_m = math.log(max(st.martingale, 1e-300))
-        return Assessment(v, float(margin), f"log M = {log_m:.1f}", self.component)
+        return assessment_of(self.update(sample), self.cfg, self.component)
+
+
+def assessment_of(st: OodStep, cfg: OodConfig, component: str | None) -> Assessment:
+    """A detector step as a monitor's assessment: CRITICAL on an alarm, WARNING past half
+    the CUSUM threshold, the margin to the alarm (CUSUM units, or decades of M)."""
+    if cfg.detector == "cusum":
+        margin = cfg.cusum_tau - st.cusum
+    else:
+        margin = math.log10(cfg.threshold) - math.log10(max(st.martingale, 1e-300))
+    if st.alarm:
+        v = Verdict.CRITICAL
+    elif cfg.detector == "cusum" and st.cusum > 0.5 * cfg.cusum_tau:
+        v = Verdict.WARNING
+    else:
+        v = Verdict.OK
+    log_m = math.log(max(st.martingale, 1e-300))
+    return Assessment(v, float(margin), f"log M = {log_m:.1f}", component)
