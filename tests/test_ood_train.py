@@ -77,6 +77,8 @@ def test_train_ood_cli_then_monitor_uses_it(tmp_path, capsys) -> None:
         [
             "train",
             "ood",
+            "--method",
+            "vae",
             "--frames",
             str(tmp_path / "frames"),
             "--out",
@@ -149,8 +151,9 @@ def test_train_ood_with_a_calibration_folder(tmp_path, capsys) -> None:
     _write_frames(tmp_path / "frames", range(6))
     _write_frames(tmp_path / "calib", range(100, 108))
     out = tmp_path / "m"
-    args = ["train", "ood", "--frames", str(tmp_path / "frames"), "--calib-frames"]
-    args += [str(tmp_path / "calib"), "--out", str(out), "--epochs", "2", "--input-hw", "32x48"]
+    args = ["train", "ood", "--method", "vae", "--frames", str(tmp_path / "frames")]
+    args += ["--calib-frames", str(tmp_path / "calib"), "--out", str(out), "--epochs", "2"]
+    args += ["--input-hw", "32x48"]
     assert main([*args, "--score", "relative", "--guard", "0"]) == 0
     entry = json.loads((out / "manifest.json").read_text())["ood"]
     assert len(entry["split"]["train"]) == 6
@@ -172,7 +175,8 @@ def test_train_ood_bad_arguments(tmp_path, capsys, extra: list[str], match: str)
     pytest.importorskip("PIL")
     _write_frames(tmp_path / "frames", range(6))
     rc = main(
-        ["train", "ood", "--frames", str(tmp_path / "frames"), "--out", str(tmp_path / "o"), *extra]
+        ["train", "ood", "--method", "vae", "--frames", str(tmp_path / "frames"), "--out",
+         str(tmp_path / "o"), *extra]
     )
     assert rc == 2 and match in capsys.readouterr().err
 

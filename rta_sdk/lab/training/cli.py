@@ -46,11 +46,21 @@ def add_parser(sub: Any) -> None:
         "is held out. Use the result with `rta monitor ood --models OUT`.",
     )
     o.add_argument("--frames", required=True, help="folder of nominal .png frames, one drive")
+    o.add_argument(
+        "--method", choices=("features", "vae"), default="features",
+        help="features (default): the pretrained EfficientNet-Lite0 backbone exported to ONNX, "
+        "a nearest-neighbour feature score and image statistics, calibrated on blocks of the "
+        "frames (minutes); vae: the paper's VAE, trained (--epochs) and calibrated by --roles",
+    )
+    o.add_argument("--block", type=int, default=None,
+                   help="features: frames per calibration block (default 10)")
     o.add_argument("--calib-frames", default=None, help="folder of other nominal frames")
     o.add_argument("--out", required=True, help="model set folder to write")
     o.add_argument("--epochs", type=int, default=300)
     o.add_argument("--seed", type=int, default=0)
-    o.add_argument("--input-hw", default="72x128", help="model input, HxW, multiples of 8")
+    o.add_argument("--input-hw", default=None,
+                   help="model input, HxW (vae: multiples of 8, default 72x128; features: "
+                   "multiples of 32, default 128x224)")
     o.add_argument(
         "--roles",
         default=None,
@@ -186,7 +196,55 @@ def _parse_hw(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _cmd_ood_features(args: argparse.Namespace) -> int:
+    from .ood_features import BLOCK, GUARD, INPUT_HW, train_feature_ood
+
+    try:
+        hw = _parse_hw(args.input_hw) if args.input_hw else INPUT_HW
+        if hw[0] % 32 or hw[1] % 32 or not (32 <= hw[0] <= 1024 and 32 <= hw[1] <= 1024):
+            raise ValueError(f"--input-hw {args.input_hw}: multiples of 32 in 32..1024")
+        block = BLOCK if args.block is None else int(args.block)
+        guard = GUARD if args.guard is None else int(args.guard)
+        if block < 1 or guard < 0:
+            raise ValueError("--block must be >= 1 and --guard >= 0")
+    except ValueError as exc:
+        print(f"rta train ood: {exc}", file=sys.stderr)
+        return 2
+    pairs: list[tuple[str, object]] = [("--frames", args.frames), ("--out", args.out)]
+    pairs += [("--input-hw", f"{hw[0]}x{hw[1]}"), ("--block", block), ("--guard", guard)]
+    bar = None
+
+    def progress(i: int, n: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = _bar(n, "OOD features")
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        res = train_feature_ood(args.frames, args.out, input_hw=hw, block=block, guard=guard,
+                                command=_command("ood", *pairs), progress=progress)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"rta train ood: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if bar is not None:
+            bar.close()
+    e = res.entry
+    print(f"wrote {args.out}/{e['file']} ({e['storage']} weights, export error "
+          f"{e['export_max_abs_error']:.1e}), {e['bank']['file']}, "
+          f"{e['calibration']['file']} and manifest.json ({e['frames']} frames)")
+    q = [50.0, 90.0, 99.0]
+    fq = ", ".join(f"{v:.3f}" for v in np.percentile(res.feature_scores, q))
+    sq = ", ".join(f"{v:.2f}" for v in np.percentile(res.stats_scores, q))
+    print(f"calibration (p50, p90, p99): feature distance {fq}; statistics |z| {sq}")
+    print(f"use it: rta monitor ood --models {shlex.quote(str(args.out))} FRAMES...")
+    return 0
+
+
 def _cmd_ood(args: argparse.Namespace) -> int:
+    if args.method == "features":
+        return _cmd_ood_features(args)
     from dataclasses import replace
 
     from .ood import OodRecipe, train_ood
@@ -196,7 +254,7 @@ def _cmd_ood(args: argparse.Namespace) -> int:
         fields: dict[str, Any] = {
             "epochs": args.epochs,
             "seed": args.seed,
-            "input_hw": _parse_hw(args.input_hw),
+            "input_hw": _parse_hw(args.input_hw or "72x128"),
         }
         for name in ("roles", "guard", "augment", "calib_copies", "score"):
             if getattr(args, name) is not None:
@@ -209,7 +267,7 @@ def _cmd_ood(args: argparse.Namespace) -> int:
     if args.calib_frames:
         pairs.append(("--calib-frames", args.calib_frames))
     pairs += [("--out", args.out), ("--epochs", args.epochs), ("--seed", args.seed)]
-    pairs += [("--input-hw", args.input_hw)]
+    pairs += [("--input-hw", args.input_hw or "72x128"), ("--method", "vae")]
     bar = _bar(recipe.epochs, "OOD VAE")
 
     def progress(ep: int, loss: float) -> None:
