@@ -168,3 +168,13 @@ def test_idm_alone_completes_the_roundabouts_where_an_entry_lane_crosses_the_rin
     every ring lane, and a driver whose front is in it clears it instead of stopping there."""
     row = run_episode("idm", seed, "none", f"random-{seed}-roundabout")
     assert row["completed"] and not row["collision"] and not row["timeout"], row
+
+
+@pytest.mark.slow
+def test_idm_alone_completes_the_intersection_where_a_crossing_car_sped_up() -> None:
+    """IDM alone crashed at intersection 40005 in every fault mode of the 2026-12-22 grid:
+    it took a gap against a crossing car predicted at constant speed (6.5 m/s) that sped up
+    to 8-9 m/s, and once past its entry line it only cleared the box. Crossing traffic is now
+    also predicted speeding up (JunctionGap.others_accel_mps2)."""
+    row = run_episode("idm", 40005, "none", "random-40005-intersection")
+    assert row["completed"] and not row["collision"] and not row["timeout"], row

@@ -46,3 +46,13 @@ def test_arrival_from_standstill_is_the_constant_acceleration_time() -> None:
     # from 2 m/s: (-v + sqrt(v^2 + 2 a d)) / a
     assert arrival_times(np.array([10.0]), 2.0, 1.5, 8.0)[0] == pytest.approx(
         (-2.0 + math.sqrt(4.0 + 30.0)) / 1.5)
+
+
+def test_can_stop_within_is_the_braking_distance() -> None:
+    from rta_sdk.lab.sim.scenarios import STOP_BRAKE_MPS2, can_stop_within
+
+    v = 6.0  # v^2 / (2 b) = 36 / 12 = 3 m at 6 m/s^2
+    assert STOP_BRAKE_MPS2 == 6.0
+    assert can_stop_within(v, 3.0) and not can_stop_within(v, 2.99)
+    assert not can_stop_within(0.0, 0.0)  # no room at all is never room enough
+    assert can_stop_within(-1.0, 0.1)

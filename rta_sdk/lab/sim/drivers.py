@@ -38,6 +38,9 @@ from .schema import PRIORITY, ROAD_INTERSECTION, ROAD_ROUNDABOUT
 # IMPATIENT_GAP's window and radius at the second
 PATIENCE_S = (10.0, 30.0)
 WAITING_MPS = 2.0  # below this the ego is waiting (the stop law creeps up to the line)
+# crossing traffic is predicted at constant speed and also speeding up at this rate (the
+# traffic's own gap-acceptance acceleration): see JunctionGap.others_accel_mps2
+OTHERS_ACCEL_MPS2 = 2.0
 IMPATIENT_GAP = JunctionGap(horizon_s=6.0, window_s=0.8, radius_m=3.5, accel_mps2=1.5)
 
 
@@ -349,7 +352,8 @@ class RuleDriver:
                                             - p.junction_window_s)
         radius = p.junction_radius_m + k * (min(IMPATIENT_GAP.radius_m, p.junction_radius_m)
                                             - p.junction_radius_m)
-        return JunctionGap(p.junction_horizon_s, window, radius, p.accel_mps2)
+        return JunctionGap(p.junction_horizon_s, window, radius, p.accel_mps2,
+                           others_accel_mps2=OTHERS_ACCEL_MPS2)
 
     def junction_stop_m(self, world: SegmentWorld) -> float:
         """Distance [m] to the point where the ego must stop to let a conflicting vehicle

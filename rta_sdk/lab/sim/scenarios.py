@@ -1065,6 +1065,10 @@ class JunctionGap:
     window_s: float
     radius_m: float
     accel_mps2: float
+    # the others are also predicted speeding up at this rate towards their target speed,
+    # beside constant speed (0: constant speed only); a crossing car that accelerates from
+    # 6.5 m/s was not a conflict at constant speed and hit IDM in the box (intersection 40005)
+    others_accel_mps2: float = 0.0
 
 
 # window and radius: with 1.2 s and 3.5 m, cars entering a roundabout drove into a slow car
@@ -1088,6 +1092,15 @@ def idm_stop_accel(v: float, v0: float, gap_m: float, a: float, b: float, time_g
     s_star = 2.0 + v * time_gap_s * 0.5 + v * v / (2.0 * math.sqrt(a * b))
     free = 1.0 - (max(v, 0.0) / max(v0, 0.1)) ** 4
     return a * (free - (s_star / gap_m) ** 2)
+
+
+STOP_BRAKE_MPS2 = 6.0  # the firm braking a junction stop may ask for (RSS's b_min)
+
+
+def can_stop_within(v: float, d_m: float, brake_mps2: float = STOP_BRAKE_MPS2) -> bool:
+    """Can a car at ``v`` [m/s] stop within ``d_m`` [m] braking at ``brake_mps2``:
+    v^2 / (2 b) <= d."""
+    return d_m > 0.0 and max(v, 0.0) ** 2 <= 2.0 * brake_mps2 * d_m
 
 
 def arrival_times(d: np.ndarray, v: float, a: float, v_max: float) -> np.ndarray:
@@ -1161,6 +1174,16 @@ def junction_stop(
     vy = spd[:, None] * np.sin(h)
     px = pos[:, :1] + np.cumsum(np.c_[np.zeros((n, 1)), vx[:, :-1]], axis=1) * dt
     py = pos[:, 1:] + np.cumsum(np.c_[np.zeros((n, 1)), vy[:, :-1]], axis=1) * dt
+    if gap.others_accel_mps2 > 0.0:
+        top = np.array([max(float(getattr(v, "target_speed", 0.0) or 0.0), v.speed)
+                        for v in others])
+        grow = np.minimum(spd[:, None] + gap.others_accel_mps2 * t[None, :], top[:, None])
+        ax = grow * np.cos(h)
+        ay = grow * np.sin(h)
+        px = np.concatenate([px, pos[:, :1] + np.cumsum(
+            np.c_[np.zeros((n, 1)), ax[:, :-1]], axis=1) * dt])
+        py = np.concatenate([py, pos[:, 1:] + np.cumsum(
+            np.c_[np.zeros((n, 1)), ay[:, :-1]], axis=1) * dt])
     v_max = max(float(getattr(me, "target_speed", 0.0) or 0.0), 4.0)
     # from the real speed: a floor of 2 m/s made a car starting from standstill expect to be
     # through a ring entry a second early, and a ring car hit it (DS, roundabout 40004)
@@ -1184,7 +1207,12 @@ def junction_stop(
             # the path of cars that do not yield to it (IDM alone crept into a ring lane
             # and was hit: seeds 40002 and 40014), so clear the junction instead
             return math.inf
-        stop = min(stop, nose_to_box - ENTRY_MARGIN_M)
+        entry = nose_to_box - ENTRY_MARGIN_M
+        if entry >= 0.0 or fam.clear_when_in_box or not can_stop_within(me.speed, stop):
+            stop = min(stop, entry)
+        # else: past its entry line, but the conflict is far enough into the box to stop
+        # short of it: stop there rather than drive on into it (the entry line alone sent
+        # IDM on at 3.9 m/s into a crossing car 9 m into the box: intersection 40005)
     if stop < 0.0 and me.speed > 3.0:
         return math.inf  # past the point of stopping: clear the junction
     return float(max(stop, 0.0))
