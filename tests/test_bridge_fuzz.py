@@ -218,8 +218,9 @@ def test_fuzz_6k_default_config() -> None:
 
 @pytest.mark.slow
 def test_fuzz_120k() -> None:
-    """10^5 messages and more: 100,000 on a fast arbiter, 20,000 on the default one."""
+    """10^5 messages and more: 100,000 on a fast arbiter, 10,000 on the default one (the
+    planner's share of the time; benchmarks/ has the longer runs)."""
     r = fuzz(100_000, seed=2, arbiter_toml=GREEDY)
     assert r["status"]["switches"] > 5 and r["outputs"] > 20_000
-    r = fuzz(20_000, seed=3, arbiter_toml=None)
+    r = fuzz(10_000, seed=3, arbiter_toml=None)
     assert r["status"]["switches"] >= 2

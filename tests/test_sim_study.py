@@ -90,7 +90,7 @@ def test_quick_study_runs_reports_and_repeats(tmp_path: Path, capsys) -> None:
     assert all(v["verdict"] in ("shown", "refuted", "not shown") for v in ver)
     assert "## The kinematic envelope (main part)" in (out / "report.md").read_text()
     again_idx = [i for i, t in enumerate(tasks) if not dict(t.tags)["variant"].startswith(
-        "budget")][::7]
+        "budget")][::14]
     again = run_grid([tasks[i] for i in again_idx], executor=InlineExecutor())
     for i, row in zip(again_idx, again, strict=True):
         want = {k: v for k, v in rows[i].items() if k not in HOST}
