@@ -160,23 +160,35 @@ def main() -> None:
     vr = np.random.default_rng(0)
     variants = [[nominal_variant(ims[u[int(vr.integers(len(u)))]], vr) for _ in range(args.variants)]
                 for _, u in folds]
-    configs = {
-        "shipped: features + statistics, power eps 0.5, CUSUM lambda 0.5, tau 1.6": FEATURE_OOD_CONFIG,
-        "the same, tau 2.0": dataclasses.replace(FEATURE_OOD_CONFIG, cusum_tau=2.0),
-        "the same, tau 1.2": dataclasses.replace(FEATURE_OOD_CONFIG, cusum_tau=1.2),
-        "the same, CUSUM without forgetting (lambda 1), tau 3": dataclasses.replace(
-            FEATURE_OOD_CONFIG, cusum_forget=1.0, cusum_tau=3.0),
+    configs: dict[str, tuple[OodConfig, dict[str, int]]] = {
+        "shipped: features + statistics (Mahalanobis), block 10, guard 5, CUSUM lambda 0.5, "
+        "tau 1.6": (FEATURE_OOD_CONFIG, {}),
+        "the same, calibration guard 3": (FEATURE_OOD_CONFIG, {"guard": 3}),
+        "the same, calibration blocks of 8": (FEATURE_OOD_CONFIG, {"block": 8}),
+        "the same, calibration blocks of 12": (FEATURE_OOD_CONFIG, {"block": 12}),
+        "the same, tau 2.0": (dataclasses.replace(FEATURE_OOD_CONFIG, cusum_tau=2.0), {}),
+        "the same, CUSUM without forgetting (lambda 1), tau 3": (dataclasses.replace(
+            FEATURE_OOD_CONFIG, cusum_forget=1.0, cusum_tau=3.0), {}),
     }
     result: dict[str, Any] = {"protocol": __doc__.split("\n\n")[1], "configurations": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        sets = []
-        for k, (known, _) in enumerate(folds):
-            d = Path(tmp) / f"fold{k}"
-            tf.write_feature_set(d, exp, feats[known], stats[known], [Path(files[i]).name
-                                                                       for i in known])
-            sets.append(d)
-        for name, cfg in tqdm(configs.items(), desc="configurations"):
-            result["configurations"][name] = run_config(sets, cfg, folds, ims, shifted, variants)
+        cache: dict[tuple[tuple[str, int], ...], list[Path]] = {}
+
+        def fold_sets(params: dict[str, int]) -> list[Path]:
+            key = tuple(sorted(params.items()))
+            if key not in cache:
+                cache[key] = []
+                for k, (known, _) in enumerate(folds):
+                    d = Path(tmp) / f"set{len(cache)}-fold{k}"
+                    tf.write_feature_set(d, exp, feats[known], stats[known],
+                                         [Path(files[i]).name for i in known], **params)
+                    cache[key].append(d)
+            return cache[key]
+
+        sets = fold_sets({})
+        for name, (cfg, params) in tqdm(configs.items(), desc="configurations"):
+            result["configurations"][name] = run_config(fold_sets(params), cfg, folds, ims,
+                                                        shifted, variants)
         # feature score alone and statistics alone: the shipped CUSUM on one p-value each
         for which in ("features", "statistics"):
             result["configurations"][f"{which} alone (shipped CUSUM)"] = run_single(

@@ -44,7 +44,7 @@ ENV_MODELS_DIR = "RTA_MODELS_DIR"
 # this pins the whole set): a manifest edited in an installed package, a domain widened or a
 # file swapped with its new digest, is refused (tests/test_model_integrity.py checks the pins)
 SHIPPED_MANIFEST_SHA256 = {
-    "": "53a88aa776eeaefe0cfd3b8c8cc46c6454f535951fa0f2498af06d38e71b84f5",
+    "": "e0a3609fd2d8ad9eac04fe2fa46abdaa1a08bc204947814b2951bef1957693bb",
     "highway": "e1d0310c657336384c5b0123b99499658c2e98abb52a9c57ea26f1615ba916f3",
 }
 

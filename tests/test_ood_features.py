@@ -21,6 +21,8 @@ from rta_sdk._monitors.features import (
     FEATURE_OOD_CONFIG,
     STATISTICS,
     FeatureOodDetector,
+    StatsModel,
+    fit_stats_model,
     image_statistics,
     knn_distance,
     ood_monitor,
@@ -55,14 +57,38 @@ def test_knn_distance_by_hand() -> None:
     assert d2 == pytest.approx([0.5, 1.0 - np.sqrt(0.5), 1.5])
 
 
-def test_stats_score_is_the_largest_robust_z() -> None:
+def test_robust_scale_by_hand() -> None:
     x = np.array([[1.0, 10.0], [2.0, 10.0], [3.0, 10.0], [4.0, 10.0], [5.0, 10.0]])
     med, scale = robust_scale(x)
     assert med == pytest.approx([3.0, 10.0])
     # MAD of column 0 = 1 (|1-3|, |2-3|, 0, 1, 2 -> median 1); column 1 has none: floored
     assert scale == pytest.approx([1.4826, 1e-3 * 10.0])
-    z = stats_score(med, scale, np.array([[6.0, 10.0], [3.0, 10.02]]))
-    assert z == pytest.approx([3.0 / 1.4826, 0.02 / 0.01])
+
+
+def test_stats_score_is_the_mahalanobis_distance() -> None:
+    m = StatsModel(np.array([3.0, 10.0]), np.array([2.0, 0.5]), np.eye(2))
+    # identity precision: the Euclidean length of z = ((6-3)/2, (12-10)/0.5) = (1.5, 4)
+    assert stats_score(m, np.array([[6.0, 12.0]])) == pytest.approx([np.hypot(1.5, 4.0)])
+    m = StatsModel(np.zeros(2), np.ones(2), np.array([[2.0, 1.0], [1.0, 2.0]]))
+    # z P z^T for z = (1, -1): 2 - 1 - 1 + 2 = 2
+    assert stats_score(m, np.array([[1.0, -1.0]])) == pytest.approx([np.sqrt(2.0)])
+
+
+def test_fit_stats_model_against_numpy_and_full_shrinkage() -> None:
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(200, 3)) @ np.array([[1.0, 0.5, 0.0], [0.0, 1.0, 0.3], [0, 0, 1]])
+    m = fit_stats_model(x, shrink=0.0)
+    z = (x - m.center) / m.scale
+    assert m.precision == pytest.approx(np.linalg.inv(np.cov(z.T)), rel=1e-9)
+    full = fit_stats_model(x, shrink=1.0)  # all shrinkage: a scaled identity
+    c = np.cov(((x - full.center) / full.scale).T)
+    assert full.precision == pytest.approx(np.eye(3) * 3.0 / np.trace(c), rel=1e-9)
+    # a frame unusual in its combination, though each statistic alone is typical, scores
+    # higher than one at the same single-statistic distances along the correlation
+    corr = fit_stats_model(rng.multivariate_normal([0, 0], [[1, 0.9], [0.9, 1]], 500))
+    along = stats_score(corr, np.array([[1.0, 1.0]]) * corr.scale + corr.center)
+    across = stats_score(corr, np.array([[1.0, -1.0]]) * corr.scale + corr.center)
+    assert across[0] > 2.0 * along[0]
 
 
 def test_statistics_of_a_flat_grey_frame() -> None:
@@ -163,7 +189,7 @@ def test_a_tampered_or_missing_backbone_fails_closed(tmp_path: Path) -> None:
     assert res.assessments["ood"].verdict is Verdict.UNKNOWN
 
 
-@pytest.mark.parametrize("edit", ["nan", "short", "bank"])
+@pytest.mark.parametrize("edit", ["nan", "short", "bank", "precision"])
 def test_a_malformed_calibration_or_bank_is_refused(tmp_path: Path, edit: str) -> None:
     import hashlib
 
@@ -177,6 +203,8 @@ def test_a_malformed_calibration_or_bank_is_refused(tmp_path: Path, edit: str) -
         cal = json.loads((d / "ood_features_calibration.json").read_text())
         if edit == "nan":
             cal["feature_scores"][0] = float("nan")
+        elif edit == "precision":  # negative definite: distances would be imaginary
+            cal["stats_precision"] = [-v for v in cal["stats_precision"]]
         else:
             cal["stats_center"] = cal["stats_center"][:3]
         (d / "ood_features_calibration.json").write_text(json.dumps(cal))

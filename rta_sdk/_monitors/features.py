@@ -11,9 +11,11 @@ CUSUM as the VAE detector (:mod:`rta_sdk._monitors.ood`):
   (mean of the ``k`` nearest when k > 1). Semantic features tell a new scene layout or another
   domain, and are built to ignore lighting and weather;
 - **statistics**: :func:`image_statistics` (brightness, contrast, channel means, saturation,
-  sharpness, dark and bright shares, percentiles, the dark channel), scored as the largest
-  robust z-score ``max_i |s_i - median_i| / (1.4826 MAD_i)`` against the training frames:
-  darkening, fog, noise and blur move these even when the scene is a known one.
+  sharpness, dark and bright shares, percentiles, the dark channel), standardised by the
+  training frames' median and scaled MAD, ``z_i = (s_i - median_i) / (1.4826 MAD_i)``, and
+  scored as the Mahalanobis distance ``sqrt(z P z^T)`` with ``P`` the inverse of their
+  shrunk covariance (:func:`fit_stats_model`): darkening, fog, noise and blur move these
+  even when the scene is a known one.
 
 Calibration scores come from the training frames themselves, each block of consecutive frames
 scored against a bank without that block and its neighbours (``guard`` frames): the distance
@@ -33,7 +35,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +71,8 @@ FEATURE_OOD_CONFIG = OodConfig(
 # a MAD below this share of the median (or 1e-6) is raised to it: a statistic that did not
 # vary over the training frames does not make every later frame infinitely unusual
 MAD_FLOOR = 1e-3
+# covariance shrinkage of the statistics' Mahalanobis score (benchmarks/eval_ood_features.py)
+STATS_SHRINK = 0.2
 
 
 def as_rgb(frame: Any) -> np.ndarray:
@@ -187,9 +191,33 @@ def robust_scale(stats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return med, np.maximum(mad, np.maximum(MAD_FLOOR * np.abs(med), 1e-6))
 
 
-def stats_score(center: np.ndarray, scale: np.ndarray, stats: np.ndarray) -> np.ndarray:
-    """Largest robust z-score of each row of statistics."""
-    out: np.ndarray = np.abs((np.atleast_2d(stats) - center) / scale).max(axis=1)
+@dataclass(frozen=True, slots=True)
+class StatsModel:
+    """Where the training frames' statistics lie: robust centre and scale per statistic, and
+    the precision matrix (inverse of the shrunk covariance) of the standardised statistics."""
+
+    center: np.ndarray
+    scale: np.ndarray
+    precision: np.ndarray
+
+
+def fit_stats_model(stats: np.ndarray, shrink: float = STATS_SHRINK) -> StatsModel:
+    """z = (s - median) / scale; C = (1 - shrink) cov(z) + shrink (tr C / n) I; P = C^-1.
+    Shrinkage keeps P well conditioned with few frames (14 statistics, ~100 frames)."""
+    center, scale = robust_scale(stats)
+    z = (stats - center) / scale
+    c = np.atleast_2d(np.cov(z.T))
+    n = c.shape[0]
+    c = (1.0 - shrink) * c + shrink * (np.trace(c) / n) * np.eye(n)
+    return StatsModel(center, scale, np.linalg.inv(c))
+
+
+def stats_score(model: StatsModel, stats: np.ndarray) -> np.ndarray:
+    """Mahalanobis distance of each row of statistics: sqrt(z P z^T), z standardised. Unlike
+    the largest single z-score it sees a frame whose statistics are each plausible but not
+    together (fog: brighter, flatter and a lifted dark channel at once)."""
+    z = (np.atleast_2d(stats) - model.center) / model.scale
+    out: np.ndarray = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", z, model.precision, z), 0.0))
     return out
 
 
@@ -248,10 +276,16 @@ class FeatureOodDetector:
         if not 1 <= self.k <= bank.shape[0]:
             raise ModelLoadError(f"{where}: k = {self.k} must be in 1..{bank.shape[0]}")
         n = len(STATISTICS)
-        self._center = _floats(cal, "stats_center", where, n)
-        self._scale = _floats(cal, "stats_scale", where, n)
-        if (self._scale <= 0).any():
+        center = _floats(cal, "stats_center", where, n)
+        scale = _floats(cal, "stats_scale", where, n)
+        if (scale <= 0).any():
             raise ModelLoadError(f"{where}: 'stats_scale' must be > 0")
+        prec = _floats(cal, "stats_precision", where, n * n).reshape(n, n)
+        if not np.allclose(prec, prec.T, rtol=1e-6, atol=1e-9) or np.linalg.eigvalsh(
+            prec
+        ).min() <= 0.0:
+            raise ModelLoadError(f"{where}: 'stats_precision' must be symmetric positive definite")
+        self._stats_model = StatsModel(center, scale, prec)
         self._feat_cal = ConformalCusum(_floats(cal, "feature_scores", where), self.cfg)
         self._stats_cal = ConformalCusum(_floats(cal, "stats_scores", where), self.cfg)
         self._bank = unit_rows(bank)
@@ -293,7 +327,7 @@ class FeatureOodDetector:
         """[feature score, statistics score] of one frame."""
         f = self.features(frame)
         fs = float(knn_distance(self._bank, f, self.k)[0])
-        ss = float(stats_score(self._center, self._scale, image_statistics(frame))[0])
+        ss = float(stats_score(self._stats_model, image_statistics(frame))[0])
         return np.array([fs, ss])
 
     def p_values(self, scores: np.ndarray) -> np.ndarray:
@@ -336,7 +370,10 @@ __all__ = [
     "ENTRY",
     "FEATURE_OOD_CONFIG",
     "STATISTICS",
+    "STATS_SHRINK",
     "FeatureOodDetector",
+    "StatsModel",
+    "fit_stats_model",
     "image_statistics",
     "knn_distance",
     "ood_monitor",

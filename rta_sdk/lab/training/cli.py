@@ -237,7 +237,7 @@ def _cmd_ood_features(args: argparse.Namespace) -> int:
     q = [50.0, 90.0, 99.0]
     fq = ", ".join(f"{v:.3f}" for v in np.percentile(res.feature_scores, q))
     sq = ", ".join(f"{v:.2f}" for v in np.percentile(res.stats_scores, q))
-    print(f"calibration (p50, p90, p99): feature distance {fq}; statistics |z| {sq}")
+    print(f"calibration (p50, p90, p99): feature distance {fq}; statistics distance {sq}")
     print(f"use it: rta monitor ood --models {shlex.quote(str(args.out))} FRAMES...")
     return 0
 

@@ -28,10 +28,11 @@ from rta_sdk._errors import require_extra
 from rta_sdk._monitors.features import (
     ENTRY,
     STATISTICS,
+    STATS_SHRINK,
+    fit_stats_model,
     image_statistics,
     knn_distance,
     resize_bilinear,
-    robust_scale,
     stats_score,
     unit_rows,
 )
@@ -49,7 +50,7 @@ EXPORT_TOLERANCE = 1e-3
 # float16 weights kept when 1 - cos(features16, features32) stays below this on every frame
 FP16_MAX_COSINE_ERROR = 1e-4
 BLOCK = 10
-GUARD = 3
+GUARD = 5  # chosen by benchmarks/eval_ood_features.py (3: 5.3 false alarms per 100)
 K = 1
 FILES = {
     "backbone": "ood_backbone.onnx",
@@ -186,9 +187,8 @@ def calibrate(
         q = np.arange(start, min(start + block, n))
         out = np.ones(n, dtype=bool)
         out[max(0, start - guard) : min(n, start + block + guard)] = False
-        center, scale = robust_scale(stats[out])
         fs += knn_distance(bank[out], feats[q], k).tolist()
-        ss += stats_score(center, scale, stats[q]).tolist()
+        ss += stats_score(fit_stats_model(stats[out]), stats[q]).tolist()
     return np.asarray(fs), np.asarray(ss)
 
 
@@ -261,7 +261,7 @@ def write_feature_set(
     """Calibrate on ``feats`` / ``stats`` (rows of one drive, in order) and write the backbone,
     the bank, the calibration and the ``ood_features`` manifest entry in ``out_dir``."""
     fcal, scal = calibrate(feats, stats, block, guard, k)
-    center, scale = robust_scale(stats)
+    model = fit_stats_model(stats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / FILES["backbone"]).write_bytes(exp.model_bytes)
@@ -272,8 +272,10 @@ def write_feature_set(
         "feature_scores": [float(v) for v in fcal],
         "stats_scores": [float(v) for v in scal],
         "stats": list(STATISTICS),
-        "stats_center": [float(v) for v in center],
-        "stats_scale": [float(v) for v in scale],
+        "stats_center": [float(v) for v in model.center],
+        "stats_scale": [float(v) for v in model.scale],
+        "stats_precision": [float(v) for v in model.precision.ravel()],
+        "stats_shrink": STATS_SHRINK,
         "k": k,
         "block": block,
         "guard": guard,
