@@ -14,6 +14,8 @@ files it lists, each with its sha256. It is found, in order:
 Files are read as bytes through the resource API, never by a path computed from
 ``sys.prefix`` or ``__file__``, so the shipped models load the same way from a regular or
 ``--user`` install, ``pip install --target``, an editable install and a zip import.
+With ``$RTA_TRUSTED_KEYS`` set, a set found through a folder (1 or 2) must also carry a valid
+Ed25519 signature of its manifest by one of the trusted keys (:mod:`rta_sdk._signing`).
 A file name in a manifest must stay inside its set: absolute names, ``..`` and names that
 resolve (through symbolic links) outside the folder are refused.
 """
@@ -40,6 +42,8 @@ else:  # pragma: no cover
 MANIFEST = "manifest.json"
 FORMAT = "rta-sdk-models"
 ENV_MODELS_DIR = "RTA_MODELS_DIR"
+# manifest tables naming files that are not part of the set (the training data's digest)
+EXTERNAL_ENTRIES = ("training_data",)
 # the sha256 of each shipped model set's manifest (the manifest lists every file's sha256, so
 # this pins the whole set): a manifest edited in an installed package, a domain widened or a
 # file swapped with its new digest, is refused (tests/test_model_integrity.py checks the pins)
@@ -90,7 +94,7 @@ def single_thread_session(model: bytes | str | Path, label: str = "") -> Any:
 class ModelSet:
     """A verified view of one model set: its manifest and its files, read as bytes."""
 
-    __slots__ = ("_root", "label", "manifest", "manifest_sha256")
+    __slots__ = ("_root", "label", "manifest", "manifest_bytes", "manifest_sha256", "signed_by")
 
     def __init__(self, root: Traversable | Path, label: str | None = None) -> None:
         self._root = root
@@ -101,7 +105,9 @@ class ModelSet:
             if not mpath.is_file():
                 raise ModelLoadError(f"{where}: model manifest not found")
             raw = mpath.read_bytes()
+            self.manifest_bytes = raw
             self.manifest_sha256 = sha256_bytes(raw)
+            self.signed_by: bytes | None = None  # the trusted key that signed it, if checked
             manifest = json.loads(raw.decode("utf-8"))
         except ModelLoadError:
             raise
@@ -114,11 +120,11 @@ class ModelSet:
     @classmethod
     def locate(cls, models_dir: str | Path | None = None, model_set: str = "") -> ModelSet:
         """The set in ``models_dir``, else ``$RTA_MODELS_DIR``, else the shipped set."""
-        if models_dir:
-            return cls(Path(models_dir))
-        env = os.environ.get(ENV_MODELS_DIR)
-        if env:
-            return cls(Path(env))
+        folder = models_dir or os.environ.get(ENV_MODELS_DIR)
+        if folder:
+            ms = cls(Path(folder))
+            ms.check_signature()
+            return ms
         label = "rta_sdk/models" + (f"/{model_set}" if model_set else "")
         ms = cls(shipped_models(model_set), label=f"<package {label}>")
         pinned = SHIPPED_MANIFEST_SHA256.get(model_set)
@@ -129,6 +135,37 @@ class ModelSet:
                 "reinstall rta-sdk, or give your own set with models_dir / $RTA_MODELS_DIR"
             )
         return ms
+
+    def check_signature(self) -> None:
+        """With ``$RTA_TRUSTED_KEYS`` set, require ``manifest.json.sig`` by one of its keys
+        (:mod:`rta_sdk._signing`), else ModelLoadError; without it, nothing is checked."""
+        from ._signing import SIGNATURE, trusted_keys, verify_signature
+
+        keys = trusted_keys()
+        if keys is None:
+            return
+        sig = self._root.joinpath(SIGNATURE)
+        try:
+            doc = sig.read_bytes() if sig.is_file() else None
+        except OSError as exc:
+            raise ModelLoadError(f"{self.label}/{SIGNATURE}: unreadable ({exc})") from exc
+        self.signed_by = verify_signature(self.manifest_bytes, doc, keys, self.label)
+
+    def verify_files(self) -> int:
+        """Read every file the manifest lists (any table with ``file`` and ``sha256``, except
+        the external :data:`EXTERNAL_ENTRIES`) and check its sha256; return how many."""
+        n = 0
+        stack: list[Any] = [v for k, v in self.manifest.items() if k not in EXTERNAL_ENTRIES]
+        while stack:
+            v = stack.pop()
+            if isinstance(v, Mapping):
+                if isinstance(v.get("file"), str) and "sha256" in v:
+                    self.read_entry(v)
+                    n += 1
+                stack.extend(v.values())
+            elif isinstance(v, list):
+                stack.extend(v)
+        return n
 
     def entry(self, key: str) -> Mapping[str, Any]:
         """The manifest's entry ``key`` (a table), or ModelLoadError."""
