@@ -21,7 +21,7 @@ PKG = ROOT / "rta_sdk"
 LAYERS: list[list[str]] = [
     ["rta_sdk._version", "rta_sdk._errors", "rta_sdk._clock", "rta_sdk._exports",
      "rta_sdk._deprecated", "rta_sdk._tasks"],
-    ["rta_sdk._kinematics"],
+    ["rta_sdk._kinematics", "rta_sdk._signing"],
     ["rta_sdk._types", "rta_sdk._schema", "rta_sdk._strategies"],
     ["rta_sdk._config"],
     ["rta_sdk._reward", "rta_sdk._artifacts", "rta_sdk._records"],
@@ -34,7 +34,7 @@ LAYERS: list[list[str]] = [
     # the public namespaces, one per audience (they re-export; they never import each other)
     ["rta_sdk", "rta_sdk.plugins", "rta_sdk.adapters", "rta_sdk.search"],
     ["rta_sdk._demo"],
-    ["rta_sdk._cli"],
+    ["rta_sdk._cli", "rta_sdk._models_cli"],
     ["rta_sdk.__main__"],
     # the adapters: the published namespaces only (test_adapters_use_the_public_api)
     ["rta_sdk.integrations.can", "rta_sdk.integrations.zenoh", "rta_sdk.integrations.ros2",
