@@ -185,6 +185,14 @@ def _cmd_all(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
         print(f"wrote {args.out}/{res.entry['file']} and its calibration scores")
+        from .ood_features import train_feature_ood
+
+        fres = train_feature_ood(
+            frames, args.out,
+            command=_command("ood", ("--frames", str(frames)), ("--out", args.out)),
+        )
+        print(f"wrote {args.out}/{fres.entry['file']} (the feature OOD monitor, the default), "
+              f"its bank and calibration")
     return rc
 
 
