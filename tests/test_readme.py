@@ -97,3 +97,56 @@ def test_every_relative_link_in_the_docs_resolves() -> None:
             if not path.exists():
                 broken.append(f"{md.relative_to(root)}: {link}")
     assert len(pages) > 10 and not broken, broken
+
+
+def _doc_command_lines(text: str) -> list[str]:
+    """The `rta ...` command lines of a Markdown text's shell blocks: continuation lines
+    joined, comments, environment assignments and everything after a pipe, redirect or
+    `&&` dropped, optional `[...]` parts removed (the docs' notation for options)."""
+    out = []
+    for block in re.findall(r"```(?:bash|sh|console)\n(.*?)```", text, re.S):
+        for ln in block.replace("\\\n", " ").splitlines():
+            ln = ln.strip().removeprefix("$ ")
+            ln = re.split(r"\s#\s|\s#$|^#", ln, maxsplit=1)[0]
+            words = ln.split()
+            while words and re.match(r"^[A-Z_][A-Z0-9_]*=", words[0]):
+                words = words[1:]  # RTA_TRUSTED_KEYS=... rta ...
+            if not words or words[0] != "rta":
+                continue
+            cmd = " ".join(words)
+            cmd = re.split(r"\s(?:\||&&|;|>|2>|&)\s?", cmd, maxsplit=1)[0]
+            while re.search(r"\s\[[^\[\]]*\]", cmd):
+                cmd = re.sub(r"\s\[[^\[\]]*\]", "", cmd)
+            out.append(cmd)
+    return out
+
+
+def test_every_rta_command_in_the_docs_parses() -> None:
+    """Every `rta ...` line of the docs' shell blocks (docs/*.md, examples' READMEs) is a
+    command line today's parser accepts: a renamed option or subcommand fails here."""
+    import shlex
+
+    from rta_sdk._cli import build_parser
+
+    root = README.parent
+    files = sorted((root / "docs").glob("*.md")) + sorted((root / "examples").rglob("*.md"))
+    parser = build_parser()
+    bad = []
+    n = 0
+    for f in files:
+        for line in _doc_command_lines(f.read_text(encoding="utf-8")):
+            n += 1
+            try:
+                argv = shlex.split(line)[1:]
+            except ValueError:
+                bad.append(f"{f.name}: {line} (quoting)")
+                continue
+            try:
+                with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(
+                        io.StringIO()):
+                    parser.parse_args(argv)
+            except SystemExit as exc:
+                if exc.code not in (0, None):  # --help exits 0
+                    bad.append(f"{f.name}: {line}")
+    assert n >= 40, n
+    assert not bad, "\n".join(bad)
