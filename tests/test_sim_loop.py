@@ -178,3 +178,12 @@ def test_idm_alone_completes_the_intersection_where_a_crossing_car_sped_up() -> 
     also predicted speeding up (JunctionGap.others_accel_mps2)."""
     row = run_episode("idm", 40005, "none", "random-40005-intersection")
     assert row["completed"] and not row["collision"] and not row["timeout"], row
+
+
+@pytest.mark.slow
+def test_idm_alone_completes_the_roundabout_where_it_waited_for_ever() -> None:
+    """With crossing cars always predicted speeding up, IDM alone waited about 145 s at the
+    ring entry of roundabout 40004 and timed out (every fault mode, and DS with IDM in
+    charge); patience now relaxes that prediction as it does the gap window."""
+    row = run_episode("idm", 40004, "none", "random-40004-roundabout")
+    assert row["completed"] and not row["collision"] and not row["timeout"], row

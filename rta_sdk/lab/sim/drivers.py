@@ -39,7 +39,9 @@ from .schema import PRIORITY, ROAD_INTERSECTION, ROAD_ROUNDABOUT
 PATIENCE_S = (10.0, 30.0)
 WAITING_MPS = 2.0  # below this the ego is waiting (the stop law creeps up to the line)
 # crossing traffic is predicted at constant speed and also speeding up at this rate (the
-# traffic's own gap-acceptance acceleration): see JunctionGap.others_accel_mps2
+# traffic's own gap-acceptance acceleration): see JunctionGap.others_accel_mps2; patience
+# relaxes it with the window and radius (a driver who has waited long expects constant speed:
+# with the full rate always, IDM alone waited ~145 s at a ring entry and timed out, 40004)
 OTHERS_ACCEL_MPS2 = 2.0
 IMPATIENT_GAP = JunctionGap(horizon_s=6.0, window_s=0.8, radius_m=3.5, accel_mps2=1.5)
 
@@ -353,7 +355,7 @@ class RuleDriver:
         radius = p.junction_radius_m + k * (min(IMPATIENT_GAP.radius_m, p.junction_radius_m)
                                             - p.junction_radius_m)
         return JunctionGap(p.junction_horizon_s, window, radius, p.accel_mps2,
-                           others_accel_mps2=OTHERS_ACCEL_MPS2)
+                           others_accel_mps2=OTHERS_ACCEL_MPS2 * (1.0 - k))
 
     def junction_stop_m(self, world: SegmentWorld) -> float:
         """Distance [m] to the point where the ego must stop to let a conflicting vehicle
