@@ -65,6 +65,23 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def write_manifest_entry(out_dir: str | Path, key: str, entry: dict[str, Any]) -> Path:
+    """Put ``entry`` under ``key`` in ``out_dir``'s manifest, keeping its other entries (a new
+    manifest if there is none). Written to a temporary file and renamed, so a training run that
+    is stopped never leaves half a manifest."""
+    mpath = Path(out_dir) / MANIFEST
+    manifest: dict[str, Any] = (
+        json.loads(mpath.read_text(encoding="utf-8"))
+        if mpath.exists()
+        else {"format": FORMAT, "version": 1}
+    )
+    manifest[key] = entry
+    tmp = mpath.with_name(mpath.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, mpath)
+    return mpath
+
+
 def shipped_models(model_set: str = "") -> Traversable:
     """The package resource folder of a shipped model set ("" is the default set)."""
     root = resources.files("rta_sdk").joinpath("models")

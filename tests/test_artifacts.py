@@ -15,6 +15,7 @@ from rta_sdk._artifacts import (
     sha256_file,
     shipped_models,
     single_thread_session,
+    write_manifest_entry,
 )
 from rta_sdk._errors import ModelLoadError
 
@@ -128,3 +129,20 @@ def test_a_symlink_out_of_the_set_is_refused(tmp_path: Path) -> None:
 def test_onnxruntime_refusal_is_a_model_load_error() -> None:
     with pytest.raises(ModelLoadError, match=r"bad\.onnx: onnxruntime cannot load it"):
         single_thread_session(b"not an onnx graph", "bad.onnx")
+
+
+def test_write_manifest_entry_keeps_the_other_entries_and_loads(tmp_path: Path) -> None:
+    d = make_set(tmp_path, {"a.bin": b"a"})
+    (d / "b.bin").write_bytes(b"bb")
+    before = json.loads((d / "manifest.json").read_text())
+    write_manifest_entry(d, "b", {"file": "b.bin", "sha256": sha256_bytes(b"bb")})
+    after = json.loads((d / "manifest.json").read_text())
+    assert after == {**before, "b": {"file": "b.bin", "sha256": sha256_bytes(b"bb")}}
+    assert sorted(p.name for p in d.iterdir()) == ["a.bin", "b.bin", "manifest.json"]
+    assert ModelSet(d).verify_files() == 2
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    write_manifest_entry(fresh, "a", {"file": "a.bin", "sha256": sha256_bytes(b"a")})
+    doc = json.loads((fresh / "manifest.json").read_text())
+    assert doc == {"format": "rta-sdk-models", "version": 1,
+                   "a": {"file": "a.bin", "sha256": sha256_bytes(b"a")}}

@@ -127,8 +127,9 @@ def test_the_shipped_set_uses_the_feature_monitor() -> None:
         ood_monitor(method="knn")
     with pytest.raises(ConfigError, match="n_samples"):
         ood_monitor(n_samples=0)
-    with pytest.raises(ConfigError, match="unknown"):
-        FeatureOodDetector.from_options(bogus=1)
+    for cls in (FeatureOodDetector, OodDetector):
+        with pytest.raises(ConfigError, match=r"\['bogus'\] unknown; allowed: .*'power_eps'"):
+            cls.from_options(bogus=1)
 
 
 def test_shipped_monitor_is_quiet_on_its_drive_and_sees_shifts(frames) -> None:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,7 @@ from .._artifacts import ModelSet
 from .._errors import ConfigError, ModelLoadError
 from .._types import Assessment
 from .image import MAX_FRAME_PIXELS
-from .ood import ConformalCusum, OodConfig, OodDetector, OodStep, assessment_of
+from .ood import ConformalCusum, OodConfig, OodDetector, OodStep, assessment_of, ood_config
 
 ENTRY = "ood_features"
 STATISTICS = (
@@ -309,11 +309,7 @@ class FeatureOodDetector:
     ) -> FeatureOodDetector:
         """From config options: a models folder or shipped set, and :class:`OodConfig` fields
         over :data:`FEATURE_OOD_CONFIG`."""
-        known = {f.name for f in fields(OodConfig)}
-        bad = sorted(set(options) - known)
-        if bad:
-            raise ConfigError(f"ood options {bad} unknown; allowed: {sorted(known)}")
-        return cls(models_dir, replace(FEATURE_OOD_CONFIG, **options), component, model_set)
+        return cls(models_dir, ood_config(options, FEATURE_OOD_CONFIG), component, model_set)
 
     def reset(self) -> None:
         self._conformal.reset()

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -96,6 +96,16 @@ class OodStep:
     martingale: float
     cusum: float
     alarm: bool
+
+
+def ood_config(options: dict[str, Any], base: OodConfig | None = None) -> OodConfig:
+    """``options`` (monitor config keys) over ``base`` (the defaults of :class:`OodConfig` if
+    None); an unknown key is a :class:`ConfigError` naming the allowed ones."""
+    known = {f.name for f in fields(OodConfig)}
+    bad = sorted(set(options) - known)
+    if bad:
+        raise ConfigError(f"ood options {bad} unknown; allowed: {sorted(known)}")
+    return replace(base, **options) if base is not None else OodConfig(**options)
 
 
 def frame_complexity(x: np.ndarray) -> float:
@@ -230,7 +240,7 @@ class OodDetector:
         **options: Any,
     ) -> OodDetector:
         """From config options: a models folder or shipped set, and :class:`OodConfig` fields."""
-        return cls(models_dir, OodConfig(**options), component, model_set)
+        return cls(models_dir, ood_config(options), component, model_set)
 
     @property
     def calibration(self) -> np.ndarray:

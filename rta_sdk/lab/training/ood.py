@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from rta_sdk._artifacts import sha256_file
+from rta_sdk._artifacts import sha256_file, write_manifest_entry
 from rta_sdk._errors import require_extra
 from rta_sdk._monitors.image import load_image
 from rta_sdk._monitors.ood import SCORE_KINDS, frame_complexity, preprocess, relative_scores
@@ -431,14 +431,7 @@ def train_ood(
     }
     if command:
         entry["command"] = command
-    mpath = out / "manifest.json"
-    manifest = (
-        json.loads(mpath.read_text())
-        if mpath.exists()
-        else {"format": "rta-sdk-models", "version": 1}
-    )
-    manifest["ood"] = entry
-    mpath.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    write_manifest_entry(out, "ood", entry)
     rng_t = np.random.default_rng(rc.seed + 3)
     train_scores = score_frames(sess, X_train, rng_t, rc.n_samples)
     held = (

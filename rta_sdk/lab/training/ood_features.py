@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from rta_sdk._artifacts import sha256_file
+from rta_sdk._artifacts import sha256_file, write_manifest_entry
 from rta_sdk._errors import require_extra
 from rta_sdk._monitors.features import (
     ENTRY,
@@ -305,12 +305,5 @@ def write_feature_set(
     }
     if command:
         entry["command"] = command
-    mpath = out / "manifest.json"
-    manifest = (
-        json.loads(mpath.read_text())
-        if mpath.exists()
-        else {"format": "rta-sdk-models", "version": 1}
-    )
-    manifest[ENTRY] = entry
-    mpath.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    write_manifest_entry(out, ENTRY, entry)
     return FeatureOodTraining(entry, out, fcal, scal, exp)

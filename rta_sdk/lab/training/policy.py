@@ -18,14 +18,13 @@ and ``lane_logits`` [N, 3]) and checked against the torch model at export.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rta_sdk._artifacts import sha256_file
+from rta_sdk._artifacts import sha256_file, write_manifest_entry
 from rta_sdk._errors import require_extra
 
 OPSET = 17
@@ -270,11 +269,4 @@ def check_export(torch: Any, model: Any, path: Path, frames: Any, scalars: Any) 
 
 def write_policy_entry(out_dir: str | Path, entry: dict[str, Any]) -> None:
     """Put the policy's entry into the model set's manifest (creating it if needed)."""
-    mpath = Path(out_dir) / "manifest.json"
-    manifest = (
-        json.loads(mpath.read_text(encoding="utf-8"))
-        if mpath.exists()
-        else {"format": "rta-sdk-models", "version": 1}
-    )
-    manifest["policy"] = entry
-    mpath.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    write_manifest_entry(out_dir, "policy", entry)
