@@ -278,11 +278,12 @@ class EnvelopeConfig:
     # the proper response to a conflict ahead: brake at least this hard [m/s^2]
     brake_mps2: float = bounded(6.0, ge=1, le=15)
     # the way back after an envelope-caused forward switch: "clear-hold" hands back once
-    # every envelope check has been clear for return_hold_s (at any speed; the domain rules
-    # apply when return_domain_rules); "planner": as after any forward switch
+    # every envelope check has been clear for return_hold_s (at any speed; where the domain
+    # rules allow a reverse switch, unless return_domain_rules is false); "planner": as after
+    # any forward switch
     return_rule: Literal["clear-hold", "planner"] = "clear-hold"
     return_hold_s: float = bounded(1.0, ge=0, le=60)
-    return_domain_rules: bool = False
+    return_domain_rules: bool = True
     # the arithmetic: "auto" (compiled with the `fast` extra where numba is installed, else
     # interpreted), "python" (the interpreted reference) or "numba" (fails without `fast`)
     kernel: Literal["auto", "python", "numba"] = "auto"

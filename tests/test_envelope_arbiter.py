@@ -76,8 +76,9 @@ def test_an_empty_road_is_fine_and_a_close_leader_forces_the_switch_with_the_bra
 
 def test_the_way_back_after_the_envelope_is_its_own() -> None:
     # the default handover speed is 10 m/s, and the domain rules forbid reverse switches
-    # here: the envelope's return ignores both
-    a = Arbiter(envelope_config(FORBID_HERE, return_hold_s=1.0), clock=FakeClock())
+    # here: the envelope's return ignores both when told to
+    a = Arbiter(envelope_config(FORBID_HERE, return_hold_s=1.0, return_domain_rules=False),
+                clock=FakeClock())
     signs = dict(NOMINAL)
     step(a, 0.0, 20.0, (), features=signs)
     assert step(a, 0.1, 20.0, [leader(5.0)], features=signs).switched
@@ -97,9 +98,9 @@ def test_the_way_back_after_the_envelope_is_its_own() -> None:
     assert all(r is not Reason.HANDOVER_SPEED for r in reasons)
 
 
-def test_the_return_can_keep_the_domain_rules() -> None:
-    a = Arbiter(envelope_config(FORBID_HERE, return_hold_s=0.0, return_domain_rules=True),
-                clock=FakeClock())
+def test_the_return_keeps_the_domain_rules_by_default() -> None:
+    assert config_from_mapping({}).envelope.return_domain_rules is True
+    a = Arbiter(envelope_config(FORBID_HERE, return_hold_s=0.0), clock=FakeClock())
     signs = dict(NOMINAL)
     step(a, 0.0, 20.0, (), features=signs)
     step(a, 0.1, 20.0, [leader(5.0)], features=signs)

@@ -81,9 +81,10 @@ HOST_COLUMNS = ("wall_s", "steps_per_s", "planner_ms_mean", "planner_ms_p99")
 
 
 def testbed_config_mapping(strategy: str, route: Sequence[RouteSegment] = (), seed: int = 0,
-                           envelope: Sequence[str] = (), **overrides: Any) -> dict[str, Any]:
-    """The arbiter's configuration on the testbed (docs/sim.md), as a mapping; ``envelope``:
-    the kinematic checks of the forward switch (none: the paper's configuration)."""
+                           checks: Sequence[str] = (), /, **overrides: Any) -> dict[str, Any]:
+    """The arbiter's configuration on the testbed (docs/sim.md), as a mapping; ``checks``:
+    the kinematic checks of the forward switch (none: the paper's configuration);
+    ``overrides``: top-level tables merged over the defaults (``envelope`` too)."""
     data: dict[str, Any] = {
         "strategy": strategy,
         "controllers": [
@@ -109,7 +110,7 @@ def testbed_config_mapping(strategy: str, route: Sequence[RouteSegment] = (), se
         "monitors": {"inputs": [{"name": "camera", "max_age_ms": CAMERA_MAX_AGE_MS,
                                  "safety_relevant": True}]},
         "surrogate": {"model_set": "highway"},
-        "envelope": {"checks": list(envelope)},
+        "envelope": {"checks": list(checks)},
     }
     for key, value in overrides.items():
         if isinstance(value, Mapping) and isinstance(data.get(key), dict):
