@@ -171,6 +171,17 @@ def test_idm_alone_completes_the_roundabouts_where_an_entry_lane_crosses_the_rin
 
 
 @pytest.mark.slow
+def test_ds_keeps_idm_in_an_intersection_after_an_envelope_switch() -> None:
+    """DS timed out at intersection 40004 in the grid of 2026-12-22: the envelope switched to
+    IDM in the middle of a turn, handed back 3 s later at 0.9 m/s (its way back ignored the
+    domain rules), and the learned policy stood there for 107 s. The way back keeps the
+    domain rules now: IDM drives the junction to its end."""
+    row = run_episode("DS", 40004, "none", "random-40004-intersection")
+    assert row["completed"] and not row["collision"] and not row["timeout"], row
+    assert row["envelope_switches"] >= 1 and row["reverse_switches"] == 0, row
+
+
+@pytest.mark.slow
 def test_idm_alone_completes_the_intersection_where_a_crossing_car_sped_up() -> None:
     """IDM alone crashed at intersection 40005 in every fault mode of the 2026-12-22 grid:
     it took a gap against a crossing car predicted at constant speed (6.5 m/s) that sped up
