@@ -74,6 +74,22 @@ def json_safe(value: Any, depth: int = 0) -> Any:
     return json_safe_any(value, depth)
 
 
+_STRICT = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+
+def record_line(record: Any) -> str:
+    """One record as a line of strict JSON. The C encoder first (a record of plain types,
+    the SDK's own: about half the cost of the walk below); whatever it refuses (a non-finite
+    float, a type it does not know, a cycle, nesting past the interpreter's limit) goes
+    through :func:`json_safe`. The two agree on records of plain types with string keys
+    nested at most :data:`MAX_DEPTH` deep (tests/test_records.py); deeper plain records are
+    written whole, and bool / None keys are spelled as JSON spells them."""
+    try:
+        return _STRICT(record) + "\n"
+    except (ValueError, TypeError, RecursionError):
+        return json.dumps(json_safe(record), separators=(",", ":"), allow_nan=False) + "\n"
+
+
 def json_safe_any(value: Any, depth: int = 0) -> Any:
     """:func:`json_safe` for any value (the reference: checks by abstract type)."""
     if value is None or isinstance(value, (bool, str)):
@@ -296,7 +312,7 @@ class RecordWriter:
         """Append one record. Raises RtaError on a closed writer. To a stream: OSError on a
         failed write (the record is then counted in ``failed``). To an own file: never an
         OSError; a record the disk refuses waits in memory (see the class)."""
-        line = json.dumps(json_safe(record), separators=(",", ":"), allow_nan=False) + "\n"
+        line = record_line(record)
         with self._lock:
             if self.closed:
                 raise RtaError(f"{self.name}: record writer is closed")

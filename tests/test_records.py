@@ -21,7 +21,7 @@ from helpers import NOMINAL
 from rta_sdk import Arbiter, Observation
 from rta_sdk._config import config_from_mapping
 from rta_sdk._errors import RtaError
-from rta_sdk._records import RecordWriter, json_safe, read_records
+from rta_sdk._records import RecordWriter, json_safe, read_records, record_line
 from rta_sdk.testing import FakeClock
 
 
@@ -622,3 +622,72 @@ def test_json_safe_fast_path_equals_the_abstract_type_reference() -> None:
     check()
     for d in (15, 16, 17, 18, 40):  # the depth cut at the same level on either path
         assert json_safe(nest(d)) == _json_safe_by_abstract_type(nest(d))
+
+
+def test_record_line_is_the_json_safe_line_wherever_the_c_encoder_takes_the_record() -> None:
+    """The writer's fast path (the C encoder) and the json_safe walk write the same bytes for
+    records of plain types with string keys, at most 16 deep; anything the encoder refuses
+    (NaN, numpy's float32, enums of other types, bytes, a cycle, 100,000 levels) takes the
+    walk, so the line is always strict JSON."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from rta_sdk._types import Reason, Verdict
+
+    def ref(v: object) -> str:
+        return json.dumps(json_safe(v), separators=(",", ":"), allow_nan=False) + "\n"
+
+    plain = st.one_of(st.none(), st.booleans(), st.integers(), st.text(max_size=5),
+                      st.floats(allow_nan=False, allow_infinity=False),
+                      st.sampled_from([Reason.KEEP, Verdict.CRITICAL, np.float64(0.25)]))
+    values = st.recursive(plain, lambda inner: st.one_of(
+        st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=3), inner, max_size=3)),
+        max_leaves=30)
+
+    @settings(max_examples=300, deadline=None)
+    @given(values)
+    def same(v: object) -> None:
+        assert record_line(v) == ref(v)
+
+    same()
+    cyc: list = [1.0]
+    cyc.append(cyc)
+    deep: list = []
+    cur = deep
+    for _ in range(100_000):
+        cur.append([])
+        cur = cur[0]
+    for hostile in ({"x": math.nan}, {"x": np.float32(1.5)}, {"b": b"x"}, cyc, deep,
+                    {"i": -math.inf, "ok": [1, 2]}):
+        line = record_line(hostile)
+        assert line == ref(hostile) and line.endswith("\n")
+        json.loads(line)  # strict JSON
+
+
+def test_the_arbiters_own_records_take_the_fast_path_and_match_the_walk() -> None:
+    """Every record the arbiter builds (events, switches, faults, planner advice) is written
+    by the C encoder, byte for byte what the json_safe walk gives."""
+    import rta_sdk._records as records_mod
+    from rta_sdk._types import Assessment, Verdict
+
+    built: list[dict] = []
+
+    class Keep:
+        def write(self, record: dict) -> None:
+            built.append(record)
+
+        def close(self) -> None:
+            pass
+
+    a = Arbiter(config_from_mapping({"records": {"every_step": True}}), records=Keep(),
+                clock=FakeClock())
+    for i in range(40):
+        f = dict(NOMINAL)
+        f["precipitation"] = 10.0 + 50.0 * (i % 2)
+        level = Verdict.CRITICAL if 10 <= i < 14 else Verdict.OK
+        a.step(Observation(i * 0.05, 5.0, f, monitors={"cam": Assessment(level, 0.5, "x")}))
+    assert len(built) == 40 and any(r["switched"] for r in built)
+    assert any(r["planner"] for r in built) and any(r["fault"] is False for r in built)
+    for rec in built:
+        assert records_mod._STRICT(rec) + "\n" == json.dumps(
+            json_safe(rec), separators=(",", ":"), allow_nan=False) + "\n"
