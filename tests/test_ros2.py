@@ -40,6 +40,7 @@ from rta_sdk.testing import nominal_av_features  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 from ros2_helpers import (  # noqa: E402
     ACKERMANN_HASH,
+    BOOL_HASH,
     ODOMETRY_HASH,
     STRING_HASH,
     TWIST_HASH,
@@ -135,6 +136,7 @@ def known_messages() -> dict[str, tuple[str, object]]:
             ),
         ),
         "status": (m.DIAGNOSTIC_STATUS, status_message(STATUS, "rta_bridge", "safety")),
+        "lock": (m.BOOL, T[m.BOOL](data=True)),
     }
 
 
@@ -181,6 +183,7 @@ def test_type_hashes_are_the_ones_ros2_tools_print() -> None:
     assert m.type_hash(m.ODOMETRY) == ODOMETRY_HASH
     assert m.type_hash(m.ACKERMANN) == ACKERMANN_HASH
     assert m.type_hash("std_msgs/msg/String") == STRING_HASH
+    assert m.type_hash(m.BOOL) == BOOL_HASH
     own = m.type_hash(m.SCENE)
     assert own.startswith("RIHS01_") and len(own) == 7 + 64 and own not in (TWIST_HASH,)
 
@@ -642,3 +645,31 @@ def test_the_bridge_picks_its_transport_from_the_section(tmp_path) -> None:
     t = make_transport(load_bridge_config(p), LADDER)
     assert type(t).__name__ == "Ros2Transport" and t.wire.name == "ros2"
     assert t.wire.command_max_age_ms("performant") == 200.0
+
+
+def test_the_lock_topic_decodes_std_msgs_bool_with_its_publisher() -> None:
+    """twist_mux's lock: std_msgs/msg/Bool, true = locked; sequence and GID from rmw_zenoh's
+    attachment, the topic as the source."""
+    c = codec(lock="/e_stop")
+    T = m.typestore().types
+    on = c.lock((msg("lock"), att(7)))
+    assert (on.seq, on.session, on.locked, on.source) == (7, GID.hex(), True, "/e_stop")
+    off = c.lock((m.serialize(T[m.BOOL](data=False), m.BOOL), att(8)))
+    assert off.locked is False and off.seq == 8
+    assert wire(lock="e_stop", namespace="/robot1").lock_input == "/robot1/e_stop"
+    assert wire().lock_input == ""
+    for data, reason in [((msg("lock"), None), "bad-attachment"),
+                         ((b"\x00\x01\x00", att(9)), "malformed"),
+                         ((msg("twist"), att(9)), "malformed")]:
+        with pytest.raises(WireError) as info:
+            c.lock(data)
+        assert info.value.reason == reason, data
+
+
+def test_one_lock_input_at_most_and_a_topic_of_its_own() -> None:
+    assert "ros2.lock: /odom is also ros2.odometry" in _problems(lock="/odom")
+    table = config_from_example()
+    table["lock"] = "/e_stop"
+    with pytest.raises(ConfigError, match="one lock input at most"):
+        Ros2Wire(parse_ros2(table), BridgeSettings(100.0, 65536, ("occlusion",), "rta/lock"),
+                 LADDER)

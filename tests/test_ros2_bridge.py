@@ -19,6 +19,7 @@ pytest.importorskip("zenoh")
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ros2_helpers import (
+    BOOL_HASH,
     KEY,
     TWIST_HASH,
     RosSide,
@@ -207,6 +208,55 @@ def test_stale_performant_topic_with_a_stamped_output(tmp_path) -> None:
     finally:
         ros.close()
         sub.undeclare()
+        s.close()
+        b.close()
+
+
+def test_a_lock_topic_forces_the_safety_controller_at_once_and_publishes_zero(tmp_path) -> None:
+    """twist_mux's lock as ROS 2 users know it: std_msgs/msg/Bool on a topic of its own
+    (true = locked). Locked, the safety controller is in charge at once and, with
+    ``[lock] publish = "fallback"``, the output is the zero twist; false releases it and the
+    planner hands back. A stale (older sequence number) unlock is refused."""
+    port = free_port()
+    path = ros2_config(tmp_path, port, DEFAULTS_FULL_SEARCH, AGE_MS)
+    path.write_text(
+        path.read_text().replace('status = "/rta/status"\n',
+                                 'status = "/rta/status"\nlock = "/e_stop"\n')
+        + '\n[lock]\npublish = "fallback"\n'
+    )
+    b = Bridge(load_bridge_config(path))
+    b.open()
+    b.start()
+    s = client(port)
+    ros = RosSide(s)
+    lock_key = f"0/e_stop/std_msgs::msg::dds_::Bool_/{BOOL_HASH}"
+    gid = os.urandom(16)
+    T = m.typestore().types
+
+    def press(seq: int, locked: bool) -> None:
+        s.put(lock_key, m.serialize(T[m.BOOL](data=locked), m.BOOL),
+              attachment=attachment(seq, gid))
+
+    zero = m.serialize(m.twist((0, 0, 0), (0, 0, 0)), m.TWIST)
+    try:
+        assert wait_for(lambda: ros.drivers() == ["performant"] * 5, WAIT_S), status(s)
+        n_rec = len(records(tmp_path))
+        press(1, True)
+        assert wait_for(lambda: ros.out[-1][0] == zero and ros.drivers(3) == ["fallback"] * 3,
+                        WAIT_S), status(s)
+        st = status(s)
+        assert st["controller"] == "safety" and st["lock"]["locked"], st
+        assert st["lock"]["key"] == "/e_stop" and st["lock"]["source"] == "/e_stop"
+        forced = [r for r in records(tmp_path)[n_rec:] if r["controller"] == "safety"]
+        assert forced and forced[0]["detail"] == "lock: locked by /e_stop", forced[0]
+        press(0, False)  # older than the lock: out of order, refused, still locked
+        assert wait_for(lambda: status(s)["rejected"].get("lock:out-of-order", 0) >= 1, WAIT_S)
+        assert status(s)["lock"]["locked"] and ros.drivers(3) == ["fallback"] * 3
+        press(2, False)
+        assert wait_for(lambda: ros.drivers() == ["performant"] * 5, WAIT_S), status(s)
+        assert not status(s)["lock"]["locked"] and b.core is not None and not b.core.errors
+    finally:
+        ros.close()
         s.close()
         b.close()
 

@@ -60,6 +60,7 @@ MAX_MONITORS = 32  # statuses in one verdict array (the JSON wire format's bound
 SCENE_PART = "scene"
 VERDICTS_PART = "verdicts"
 KINEMATICS_PART = "kinematics"
+LOCK_INPUT = "lock"  # the lock topic's input name (the core's LOCK)
 SEQ_LIMIT = 1 << 63
 SEGMENT_LIMIT = 1 << 31
 # diagnostic_msgs/DiagnosticStatus levels -> verdicts (OK 0, WARN 1, ERROR 2, STALE 3)
@@ -94,6 +95,15 @@ class Inbound(NamedTuple):
     body: Any
 
 
+class LockMsg(NamedTuple):
+    """A lock message as the bridge's core reads it (the fields of rta.lock v1's)."""
+
+    seq: int
+    session: str | None
+    locked: bool
+    source: str
+
+
 class Ros2Wire:
     """The ``[ros2]`` section checked against the arbiter's ladder ``controllers``; raises
     ConfigError listing every problem."""
@@ -104,6 +114,10 @@ class Ros2Wire:
         self.bridge = bridge
         self.section = r
         errs = _check(r, list(controllers))
+        if r.lock and bridge.lock_key:
+            errs.append(f"ros2.lock: {r.lock!r} and lock.key {bridge.lock_key!r}: one lock "
+                        "input at most (the [lock] table's max_age_ms and publish apply to "
+                        "either)")
         if errs:
             raise ConfigError(errs)
         self.topics = {t.id: t for t in r.controllers}
@@ -113,6 +127,8 @@ class Ros2Wire:
         if r.kinematics:
             parts[KINEMATICS_PART] = r.kinematics_max_age_ms
         self.parts: Mapping[str, float] = parts
+        # the lock input's name for the core (its status, its messages): the topic
+        self.lock_input = self.topic(r.lock) if r.lock else ""
 
     def topic(self, name: str) -> str:
         """The fully qualified name of a configured topic."""
@@ -142,6 +158,8 @@ def _check(r: Ros2Config, ladder: list[str]) -> list[str]:
         topics["verdicts"] = r.verdicts
     if r.kinematics:
         topics["kinematics"] = r.kinematics
+    if r.lock:
+        topics["lock"] = r.lock
     for i, t in enumerate(r.controllers):
         topics[f"controllers[{i}].topic"] = t.topic
     seen: dict[str, str] = {}
@@ -257,6 +275,7 @@ class Ros2Codec:
         self._scene_topic = wire.topic(r.scene)
         self._verdicts_topic = wire.topic(r.verdicts) if r.verdicts else ""
         self._kinematics_topic = wire.topic(r.kinematics) if r.kinematics else ""
+        self._lock_topic = wire.lock_input
         fb = _zero(self._out_type)
         for path, value in r.fallback.items():
             _set(fb, path, value)
@@ -420,6 +439,15 @@ class Ros2Codec:
             obs.seq, obs.stamp_ns, obs.session, obs.speed_mps, feats, mons, obs.t_s, seg, rem,
             ego=ego, objects=objects,
         )
+
+    # -- the lock -------------------------------------------------------------------------
+    def lock(self, data: tuple[bytes, bytes | None]) -> LockMsg:
+        """A ``std_msgs/msg/Bool`` on the lock topic as the core's lock message: ``data``
+        true locks; the sequence number and the publisher's GID from rmw_zenoh's attachment
+        (out-of-order and restarted publishers are told apart as for any topic)."""
+        seq, _, session = self._meta(data)
+        msg = self._decode(data[0], m.BOOL)
+        return LockMsg(seq, session, bool(msg.data), self._lock_topic)
 
     # -- commands and outputs -------------------------------------------------------------
     def command(self, controller: str, data: tuple[bytes, bytes | None]) -> Inbound:

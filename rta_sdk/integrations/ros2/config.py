@@ -32,6 +32,9 @@ kinematics_max_age_ms = 200.0
 output = "/cmd_vel"                  # the one output topic, towards the base
 output_type = "geometry_msgs/msg/Twist"
 status = "/rta/status"               # diagnostic_msgs/msg/DiagnosticStatus at status_hz
+lock = ""                            # std_msgs/msg/Bool, twist_mux's lock: true forces the
+                                     # safety controller at once and holds it until false
+                                     # ("": none; [lock] max_age_ms and publish apply)
 qos_depth = 10
 
 [ros2.fallback]                      # output fields when no fresh command may be forwarded
@@ -86,6 +89,7 @@ class Ros2Config:
     output_type: str = "geometry_msgs/msg/Twist"
     output_frame_id: str = ""  # header.frame_id when a stamped output is built
     status: str = "/rta/status"
+    lock: str = ""  # std_msgs/msg/Bool: true = locked ("": no lock topic)
     qos_depth: int = 10
     fallback: dict[str, float] = field(default_factory=dict)
     controllers: list[Ros2ControllerTopic] = field(default_factory=list)
@@ -98,6 +102,7 @@ class BridgeSettings:
     command_max_age_ms: float
     max_payload_bytes: int
     monitors: tuple[str, ...]
+    lock_key: str = ""  # the bridge's JSON lock key ([lock] key): one lock input at most
 
 
 def settings(cfg: Any) -> BridgeSettings:
@@ -105,7 +110,8 @@ def settings(cfg: Any) -> BridgeSettings:
     read by attribute, so this package does not import the zenoh one)."""
     lim = cfg.limits
     return BridgeSettings(
-        float(lim.command_max_age_ms), int(lim.max_payload_bytes), tuple(cfg.observation.monitors)
+        float(lim.command_max_age_ms), int(lim.max_payload_bytes),
+        tuple(cfg.observation.monitors), str(cfg.lock.key),
     )
 
 

@@ -31,6 +31,7 @@ DIAGNOSTIC_STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ACKERMANN = "ackermann_msgs/msg/AckermannDriveStamped"
+BOOL = "std_msgs/msg/Bool"  # the lock topic (twist_mux's locks: true = locked)
 COMMAND_TYPES = (TWIST, TWIST_STAMPED, ACKERMANN)
 STAMPED = frozenset({TWIST_STAMPED, ACKERMANN})
 

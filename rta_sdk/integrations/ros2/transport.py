@@ -20,7 +20,14 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
 from . import messages as m
-from .codec import KINEMATICS_PART, SCENE_PART, VERDICTS_PART, Ros2Wire, status_message
+from .codec import (
+    KINEMATICS_PART,
+    LOCK_INPUT,
+    SCENE_PART,
+    VERDICTS_PART,
+    Ros2Wire,
+    status_message,
+)
 from .config import parse_ros2, settings
 from .rmw import (
     EntityKind,
@@ -43,6 +50,7 @@ class CoreInputs(Protocol):
     def offer_observation(self, data: Any) -> None: ...
     def offer_part(self, name: str, data: Any) -> None: ...
     def offer_command(self, controller: str, data: Any) -> None: ...
+    def offer_lock(self, data: Any) -> None: ...
     def offer_oversized(self, name: str, size: int) -> None: ...
     def offer_rejected(self, name: str, reason: str, detail: str) -> None: ...
 
@@ -136,6 +144,8 @@ class Ros2Transport:
                     lambda d: core.offer_part(KINEMATICS_PART, d),
                 )
             )
+        if r.lock:
+            inputs.append((LOCK_INPUT, r.lock, m.BOOL, core.offer_lock))
         for c in self.controllers:
             t = self.wire.topics[c]
             inputs.append((c, t.topic, t.type, _command_offer(core, c)))

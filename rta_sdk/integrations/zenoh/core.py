@@ -24,6 +24,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 from rta_sdk import (
@@ -192,12 +193,13 @@ class BridgeCore(AdapterLoop):
         self._obs_max_ns = int(lim.observation_max_age_ms * 1e6)
         self._period_ns = int(1e9 / lim.rate_hz)
         lk = cfg.lock
-        self._lock_key = lk.key
+        # one lock input: the JSON key ([lock] key) or the transport's own (a ROS 2 topic)
+        self._lock_key = lk.key or str(getattr(self.wire, "lock_input", "") or "")
         self._lock_max_ns = int(lk.max_age_ms * 1e6)
         self._lock_fallback = lk.publish == "fallback"
         self._lock_state: tuple[int, LockMsg] | None = None
         checks: list[Any] = [CommandsCheck(self)]
-        if lk.key:
+        if self._lock_key:
             checks.append(LockCheck(self))
         super().__init__(Arbiter(
             self.arbiter_cfg,
@@ -212,6 +214,12 @@ class BridgeCore(AdapterLoop):
         # target only from the next step's decision on, which a warm-up always waits for
         self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
         self.codec: Codec = self.wire.codec(self.schema, self.controllers)
+        # a codec with a lock decoder of its own (ROS 2: std_msgs/msg/Bool), else rta.lock v1
+        own_lock = getattr(self.codec, "lock", None)
+        self._decode_lock: Callable[[Any], LockMsg] = (
+            own_lock if callable(own_lock)
+            else partial(decode_lock, max_bytes=cfg.limits.max_payload_bytes)
+        )
         allow_inputs = getattr(self.codec, "allow_inputs", None)
         if callable(allow_inputs):
             allow_inputs(frozenset(i.name for i in arbiter_cfg.monitors.inputs))
@@ -239,7 +247,8 @@ class BridgeCore(AdapterLoop):
             {OBSERVATION: SeqTracker(self._obs_max_ns)}
             | {p: SeqTracker(int(self.wire.parts[p] * 1e6)) for p in self.parts}
             | {c: SeqTracker(self._cmd_max_ns[c]) for c in self.controllers}
-            | ({LOCK: SeqTracker(max(self._lock_max_ns, 1_000_000_000))} if lk.key else {})
+            | ({LOCK: SeqTracker(max(self._lock_max_ns, 1_000_000_000))}
+               if self._lock_key else {})
         )
         self._obs: ObservationLike | None = None
         self._obs_rx = 0
@@ -435,7 +444,7 @@ class BridgeCore(AdapterLoop):
         return True
 
     def _accept_lock(self, name: str, rx: int, data: Any) -> bool:
-        msg = decode_lock(data, self.cfg.limits.max_payload_bytes)
+        msg = self._decode_lock(data)
         tracker = self._seq[LOCK]
         if tracker.admit(msg.session, msg.seq, rx) is Admission.OUT_OF_ORDER:
             raise WireError("out-of-order", f"lock: seq {msg.seq} after "
