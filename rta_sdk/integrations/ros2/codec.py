@@ -440,6 +440,24 @@ class Ros2Codec:
             ego=ego, objects=objects,
         )
 
+    # -- smoothing ([smoothing]): number fields of the output message ----------------------
+    def numbers(self, body: bytes, paths: Sequence[str]) -> list[float] | None:
+        """The fields at ``paths`` of an output message (None: not all number fields)."""
+        try:
+            msg = m.deserialize(body, self._out_type)
+            vals = [_get(msg, tuple(p.split("."))) for p in paths]
+        except Exception:  # a path the type does not have
+            return None
+        if not all(isinstance(v, float) for v in vals):
+            return None
+        return [float(v) for v in vals]
+
+    def with_numbers(self, body: bytes, paths: Sequence[str], values: Sequence[float]) -> bytes:
+        msg = m.deserialize(body, self._out_type)
+        for path, value in zip(paths, values, strict=True):
+            _set(msg, path, value)
+        return m.serialize(msg, self._out_type)
+
     # -- the lock -------------------------------------------------------------------------
     def lock(self, data: tuple[bytes, bytes | None]) -> LockMsg:
         """A ``std_msgs/msg/Bool`` on the lock topic as the core's lock message: ``data``
@@ -479,6 +497,7 @@ class Ros2Codec:
         body: bytes,
         trigger: str,
         reason: str,
+        raw: bytes | None = None,  # a typed message has no room for it: in the status
     ) -> bytes:
         if controller is None and self._stamped:
             # a stamped fallback carries the time it is published, not the time it was built

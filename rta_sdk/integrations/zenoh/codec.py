@@ -95,8 +95,11 @@ class Codec(Protocol):
         body: Any,
         trigger: str,
         reason: str,
+        raw: Any = None,
     ) -> bytes:
-        """The output payload; ``controller`` None with the fallback's body."""
+        """The output payload; ``controller`` None with the fallback's body; ``raw`` the
+        controller's own command where ``body`` is smoothed (passed only then: a codec
+        without smoothing support need not take it)."""
         ...
 
 
@@ -173,6 +176,39 @@ class JsonCodec:
         m = decode_command(data, self._max_bytes, controller, self._max_depth)
         return Inbound(m.seq, m.session, m.command_json)
 
+    # -- smoothing ([smoothing]): the numbers at dotted paths of a command object ---------
+    @staticmethod
+    def numbers(body: str, paths: Sequence[str]) -> list[float] | None:
+        """The numbers at ``paths`` of the command ``body`` (None: one is missing or not a
+        number)."""
+        try:
+            obj = json.loads(body)
+        except ValueError:
+            return None
+        out: list[float] = []
+        for path in paths:
+            v: Any = obj
+            for p in path.split("."):
+                if not isinstance(v, dict) or p not in v:
+                    return None
+                v = v[p]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                return None
+            out.append(float(v))
+        return out
+
+    @staticmethod
+    def with_numbers(body: str, paths: Sequence[str], values: Sequence[float]) -> str:
+        """``body`` with the numbers at ``paths`` replaced (compact JSON)."""
+        obj = json.loads(body)
+        for path, value in zip(paths, values, strict=True):
+            *head, last = path.split(".")
+            v = obj
+            for p in head:
+                v = v[p]
+            v[last] = float(value)
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
     def output(
         self,
         controller: str | None,
@@ -184,6 +220,8 @@ class JsonCodec:
         body: str,
         trigger: str,
         reason: str,
+        raw: str | None = None,
     ) -> bytes:
         ctl = "null" if controller is None else self._ctl_json[controller]
-        return encode_output(ctl, seq, source_seq, obs_seq, stamp_ns, t_s, body, trigger, reason)
+        return encode_output(ctl, seq, source_seq, obs_seq, stamp_ns, t_s, body, trigger, reason,
+                             raw)

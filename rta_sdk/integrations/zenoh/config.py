@@ -11,6 +11,8 @@ from typing import Any, Literal
 from rta_sdk import ConfigError
 from rta_sdk.adapters import parse_dataclass, read_toml
 
+from .smoothing import SmoothingConfig, smoothing_problems
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -73,6 +75,18 @@ max_age_ms = 0.0                 # 0: latched (locked until an unlock message); 
                                  # heartbeat: no lock message for this long counts as locked
 publish = "safety"               # while locked: "safety" forwards the safety controller's
                                  # commands; "fallback" publishes the fallback payload
+
+[smoothing]
+# rate limits on the forwarded command at a switch (docs/bridge.md, "Smoothing"); off while
+# no field is named. Each field: a dotted path to a number of the command ("accel_mps2";
+# ROS 2: a field of the output type, "linear.x"), max_rate [units/s], max_rate_change
+# [units/s^2] (0: none). The fallback and emergency switches are never smoothed.
+window_s = 2.0                   # the longest a smoothing lasts after a switch
+switches = "reverse"             # "reverse": towards the performant controller only; "all"
+# [[smoothing.fields]]
+# path = "accel_mps2"
+# max_rate = 2.0
+# max_rate_change = 4.0
 
 [arbiter]
 config = ""                      # arbiter TOML (empty: the defaults); an empty
@@ -161,6 +175,7 @@ class BridgeConfig:
     observation: ObservationSection = field(default_factory=ObservationSection)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     lock: LockConfig = field(default_factory=LockConfig)
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     arbiter: ArbiterSection = field(default_factory=ArbiterSection)
     # the transport plug-ins' sections, by plug-in name: a top-level table named like a
     # plug-in of the entry-point group rta_sdk.bridge_transports (``[ros2]``: docs/ros2.md)
@@ -235,6 +250,7 @@ def load_bridge_config(path: str | Path | None) -> BridgeConfig:
     if not 0 <= cfg.lock.max_age_ms <= 60_000:  # NaN fails too
         errs.append(f"lock.max_age_ms: must be in [0, 60000] (0: latched), got "
                     f"{cfg.lock.max_age_ms!r}")
+    errs += smoothing_problems(cfg.smoothing)
     if cfg.lock.key and cfg.lock.key in (cfg.keys.observation, cfg.keys.output):
         errs.append(f"lock.key: {cfg.lock.key!r} is already the observation or output key")
     open_ = exposed_endpoints(cfg)

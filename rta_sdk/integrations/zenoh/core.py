@@ -44,6 +44,7 @@ from rta_sdk.adapters import SYSTEM_CLOCK, AdapterLoop, Clock, InputConfig, Reco
 from .codec import Codec, InboundLike, JsonWire, ObservationLike, WireFormat
 from .config import BridgeConfig
 from .sequence import Admission, SeqTracker
+from .smoothing import Smoother
 from .wire import LockMsg, WireError, decode_lock
 
 OBSERVATION = "observation"  # the observation's input name (freshness, sequence, counters)
@@ -198,6 +199,10 @@ class BridgeCore(AdapterLoop):
         self._lock_max_ns = int(lk.max_age_ms * 1e6)
         self._lock_fallback = lk.publish == "fallback"
         self._lock_state: tuple[int, LockMsg] | None = None
+        self._smooth = Smoother(cfg.smoothing)
+        self._out_ctl: str | None = None  # whose command the last output carried
+        self._numbers: Callable[..., list[float] | None] = _no_numbers
+        self._with_numbers: Callable[..., Any] = _no_numbers
         checks: list[Any] = [CommandsCheck(self)]
         if self._lock_key:
             checks.append(LockCheck(self))
@@ -214,6 +219,8 @@ class BridgeCore(AdapterLoop):
         # target only from the next step's decision on, which a warm-up always waits for
         self._think_idle = self.arbiter_cfg.switching.warmup_s > 0
         self.codec: Codec = self.wire.codec(self.schema, self.controllers)
+        if self._smooth.enabled:
+            self._numbers, self._with_numbers = self._smoothing_access()
         # a codec with a lock decoder of its own (ROS 2: std_msgs/msg/Bool), else rta.lock v1
         own_lock = getattr(self.codec, "lock", None)
         self._decode_lock: Callable[[Any], LockMsg] = (
@@ -270,6 +277,19 @@ class BridgeCore(AdapterLoop):
         }
 
     # -- offering (any thread) --------------------------------------------------------------
+    def _smoothing_access(self) -> tuple[Callable[..., list[float] | None], Callable[..., Any]]:
+        """The codec's number access for ``[smoothing]``; a ConfigError when it has none, or
+        (a typed output: ROS 2) when a path is not a number field of the output."""
+        numbers = getattr(self.codec, "numbers", None)
+        with_numbers = getattr(self.codec, "with_numbers", None)
+        if not (callable(numbers) and callable(with_numbers)):
+            raise ConfigError(f"smoothing.fields: the {self.wire.name} wire format cannot "
+                              "read or write a command's numbers")
+        if self.wire.name != "json" and numbers(self.codec.fallback, self._smooth.paths) is None:
+            raise ConfigError(f"smoothing.fields: {list(self._smooth.paths)} are not all "
+                              "number fields of the output message")
+        return numbers, with_numbers
+
     def offer_observation(self, data: Any) -> None:
         self._offer(self._obs_buf, OBSERVATION, data)
 
@@ -609,18 +629,15 @@ class BridgeCore(AdapterLoop):
                 # the controller in charge has no fresh command (the safety controller's are
                 # stale, or nothing came yet): the configured fallback, never an old command
                 ctl, src, body = None, None, self.codec.fallback
+            raw = None
+            if self._smooth.enabled:
+                body, raw = self._smoothed(d, ctl, body, now)
             o = self._obs
-            payload = self.codec.output(
-                ctl,
-                self.out_seq + 1,
-                src,
-                None if o is None else o.seq,
-                time.time_ns(),
-                now / 1e9,
-                body,
-                trigger,
-                d.reason.value,
-            )
+            args = (ctl, self.out_seq + 1, src, None if o is None else o.seq, time.time_ns(),
+                    now / 1e9, body, trigger, d.reason.value)
+            # the raw command beside the smoothed one, where the wire format can carry it
+            payload = self.codec.output(*args) if raw is None else self.codec.output(
+                *args, raw=raw)
             self._output(payload)
         except Exception as exc:  # e.g. a closed session at shutdown; counted, never raised
             self.counts["publish-failed"] += 1
@@ -630,6 +647,43 @@ class BridgeCore(AdapterLoop):
         self.fallback_active = not fresh
         self.counts["outputs"] += 1
         self.counts["fallback" if not fresh else f"forwarded:{c}"] += 1
+
+    def _smoothed(self, d: Decision, ctl: str | None, body: Any, now: int) -> tuple[Any, Any]:
+        """``[smoothing]``: the body to forward and the raw one (None when unchanged). A
+        change of the controller whose command goes out starts a smoothing from the last
+        output's numbers (docs/bridge.md, "Smoothing"); the fallback and emergency switches
+        go out raw."""
+        sm, t = self._smooth, now / 1e9
+        act = d.control_action
+        emergency = act is not None and act.emergency
+        prev, self._out_ctl = self._out_ctl, ctl
+        if ctl is None:  # the fallback: never smoothed, and nothing to smooth from after it
+            sm.stop()
+            sm.last_out = None
+            return body, None
+        if emergency:
+            sm.stop()
+        elif ctl != prev:
+            reverse = prev is not None and self.controllers.index(ctl) < self.controllers.index(
+                prev)
+            if sm.wants(reverse, emergency) and sm.start(ctl, t):
+                self.counts["smoothing:started"] += 1
+            else:
+                sm.stop()
+        nums = self._numbers(body, sm.paths)
+        if nums is None:  # the command lacks a named number: raw, and nothing to start from
+            self.counts["smoothing:missing-field"] += 1
+            sm.stop()
+            sm.last_out = None
+            return body, None
+        out = sm.step(nums, t) if sm.target == ctl else None
+        if out is None:
+            sm.stop()
+            sm.last_out = nums
+            return body, None
+        sm.last_out = out
+        self.counts["smoothed"] += 1
+        return self._with_numbers(body, sm.paths, out), body
 
     def close(self) -> None:
         """Wait for a step in progress, flush the arbiter's records; ignore later input."""
@@ -692,6 +746,10 @@ class BridgeCore(AdapterLoop):
         # sorted outside the lock: the hot path does not wait for the status
         st["processing_us"] = {k: _percentiles_us(sorted(v)) for k, v in took.items()}
         return st
+
+
+def _no_numbers(*args: Any) -> None:
+    return None
 
 
 def _nothing() -> None:

@@ -451,17 +451,21 @@ def encode_output(
     command_json: str,
     trigger: str,
     reason: str,
+    raw_json: str | None = None,
 ) -> bytes:
     """The output message, assembled from pre-encoded parts (the hot path):
-    ``controller_json`` is the controller id as JSON, ``"null"`` for the fallback. The same
-    bytes as :func:`encode` of the same fields."""
+    ``controller_json`` is the controller id as JSON, ``"null"`` for the fallback;
+    ``raw_json``: the controller's own command where ``command`` is a smoothed one
+    (``raw_command``, docs/bridge.md "Smoothing"). The same bytes as :func:`encode` of the
+    same fields."""
     src = "null" if source_seq is None else str(source_seq)
     obs = "null" if obs_seq is None else str(obs_seq)
     fb = "true" if controller_json == "null" else "false"
+    raw = "" if raw_json is None else f',"raw_command":{raw_json}'
     return (
         f'{{"v":1,"controller":{controller_json},"seq":{seq},"source_seq":{src},"obs_seq":{obs},"stamp_ns":{stamp_ns},'
         f'"t_s":{t_s!r},"fallback":{fb},"command":{command_json},"trigger":"{trigger}",'
-        f'"reason":"{reason}"}}'
+        f'"reason":"{reason}"{raw}}}'
     ).encode()
 
 
