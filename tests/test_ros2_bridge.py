@@ -279,3 +279,17 @@ def test_cli_refuses_a_bad_ros2_section_and_runs_a_good_one(tmp_path) -> None:
         p2.send_signal(signal.SIGTERM)
         out, err = p2.communicate(timeout=20)
     assert p2.returncode == 0 and "records flushed" in out, err
+
+
+def test_the_ros2_example_runs_without_ros() -> None:
+    """examples/ros2/run_example.py as a user runs it: the bridge in ROS 2 mode, the ROS 2
+    side played with rosbags' CDR on rmw_zenoh's keys, the e-stop on a Bool topic."""
+    ex = Path(__file__).resolve().parents[1] / "examples" / "ros2" / "run_example.py"
+    p = subprocess.run([sys.executable, str(ex), "--seconds", "60"], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    order = json.loads(p.stdout.strip().splitlines()[-1])["order"]
+    assert order[-1] == "planner", p.stdout
+    i = order.index("zero twist (locked)")
+    assert "planner" in order[:i] and "planner" in order[i:], p.stdout
+    assert "e-stop pressed" in p.stdout and "e-stop released" in p.stdout
