@@ -102,11 +102,11 @@ def fold_split(n: int, fold: int) -> tuple[list[int], list[int]]:
 
 def run_config(sets: list[Path], cfg: OodConfig, folds: list[tuple[list[int], list[int]]],
                ims: list[np.ndarray], shifted: dict[str, list[np.ndarray]],
-               variants: list[list[np.ndarray]]) -> dict[str, Any]:
+               variants: list[list[np.ndarray]], scores: str = "both") -> dict[str, Any]:
     fa = n_unseen = fa_var = n_var = 0
     delays: dict[str, list[int | None]] = {name: [] for name in shifted}
     for f, (d, (_, unseen)) in enumerate(zip(sets, folds, strict=True)):
-        det = FeatureOodDetector(d, cfg)
+        det = FeatureOodDetector(d, cfg, scores=scores)
         for i in unseen:
             fa += det.update(ims[i]).alarm
         n_unseen += len(unseen)
@@ -229,21 +229,9 @@ def main() -> None:
 def run_single(sets: list[Path], which: str, folds: list[tuple[list[int], list[int]]],
                ims: list[np.ndarray], shifted: dict[str, list[np.ndarray]],
                variants: list[list[np.ndarray]]) -> dict[str, Any]:
-    """One score alone: the other score's p-value pinned to 1."""
-    orig = FeatureOodDetector.p_values
-
-    def pinned(self: FeatureOodDetector, scores: np.ndarray) -> np.ndarray:
-        p = orig(self, scores)
-        p[1 if which == "features" else 0] = 1.0
-        # alone, there is no Bonferroni factor of 2: halve so that min(1, 2 p) = p
-        p[0 if which == "features" else 1] *= 0.5
-        return p
-
-    FeatureOodDetector.p_values = pinned  # type: ignore[method-assign]
-    try:
-        return run_config(sets, FEATURE_OOD_CONFIG, folds, ims, shifted, variants)
-    finally:
-        FeatureOodDetector.p_values = orig  # type: ignore[method-assign]
+    """One score alone (``which``: features or statistics): its p-value, no Bonferroni."""
+    return run_config(sets, FEATURE_OOD_CONFIG, folds, ims, shifted, variants,
+                      scores=which)
 
 
 def table(result: dict[str, Any]) -> str:

@@ -127,6 +127,8 @@ def test_the_shipped_set_uses_the_feature_monitor() -> None:
         ood_monitor(method="knn")
     with pytest.raises(ConfigError, match="n_samples"):
         ood_monitor(n_samples=0)
+    with pytest.raises(ConfigError, match="allowed: \\['both', 'features', 'statistics'\\]"):
+        FeatureOodDetector(scores="pixels")
     for cls in (FeatureOodDetector, OodDetector):
         with pytest.raises(ConfigError, match=r"\['bogus'\] unknown; allowed: .*'power_eps'"):
             cls.from_options(bogus=1)
@@ -265,3 +267,20 @@ def test_rta_train_ood_exports_a_backbone_equal_to_torch(tmp_path: Path, frames,
     assert main(["train", "ood", "--frames", str(tmp_path / "none"), "--out", str(out)]) == 2
     assert main(["train", "ood", "--frames", str(CAMERA), "--out", str(out),
                  "--input-hw", "100x200"]) == 2
+
+
+def test_one_score_alone_feeds_its_own_p_value_to_the_detector(frames) -> None:
+    """scores = features / statistics (the benchmark's ablation): the detector sees that
+    p-value as it is; both: min(1, 2 min p) (Bonferroni)."""
+    from rta_sdk._monitors.ood import MartingaleDetector
+
+    both = FeatureOodDetector()
+    x = (frames[3] * 0.4).astype(np.uint8)  # darkened: small p-values
+    p = both.p_values(both.scores(x))
+    for use, want in (("both", min(1.0, 2.0 * float(p.min()))), ("features", float(p[0])),
+                      ("statistics", float(p[1]))):
+        det = FeatureOodDetector(scores=use)
+        ref = MartingaleDetector(det.cfg).step_p(np.array([want]))
+        got = det.update(x)
+        assert np.array_equal(got.p_values, p)
+        assert got.martingale == ref.martingale and got.cusum == ref.cusum, use

@@ -45,7 +45,15 @@ from .._artifacts import ModelSet
 from .._errors import ConfigError, ModelLoadError
 from .._types import Assessment
 from .image import MAX_FRAME_PIXELS
-from .ood import ConformalCusum, OodConfig, OodDetector, OodStep, assessment_of, ood_config
+from .ood import (
+    Conformal,
+    MartingaleDetector,
+    OodConfig,
+    OodDetector,
+    OodStep,
+    assessment_of,
+    ood_config,
+)
 
 ENTRY = "ood_features"
 STATISTICS = (
@@ -233,6 +241,10 @@ def _floats(doc: Any, key: str, where: str, length: int | None = None) -> np.nda
     return a
 
 
+# which p-values the detector combines: both (None), or one alone (its index)
+SCORE_USES: dict[str, int | None] = {"both": None, "features": 0, "statistics": 1}
+
+
 class FeatureOodDetector:
     """Streaming feature-based OOD monitor: call :meth:`assess` on frames in order.
 
@@ -247,9 +259,15 @@ class FeatureOodDetector:
         cfg: OodConfig | None = None,
         component: str | None = None,
         model_set: str = "",
+        scores: str = "both",
     ) -> None:
+        """``scores``: "both" (the monitor), or "features" / "statistics" alone (the
+        benchmark's ablation: that p-value alone, no Bonferroni factor)."""
+        if scores not in SCORE_USES:
+            raise ConfigError(f"ood scores = {scores!r}; allowed: {list(SCORE_USES)}")
         self.cfg = cfg or FEATURE_OOD_CONFIG
         self.component = component
+        self._use = SCORE_USES[scores]
         models = ModelSet.locate(models_dir, model_set)
         spec = models.entry(ENTRY)
         where = f"{models.label}: {ENTRY!r} entry"
@@ -286,8 +304,8 @@ class FeatureOodDetector:
         ).min() <= 0.0:
             raise ModelLoadError(f"{where}: 'stats_precision' must be symmetric positive definite")
         self._stats_model = StatsModel(center, scale, prec)
-        self._feat_cal = ConformalCusum(_floats(cal, "feature_scores", where), self.cfg)
-        self._stats_cal = ConformalCusum(_floats(cal, "stats_scores", where), self.cfg)
+        self._feat_cal = Conformal(_floats(cal, "feature_scores", where), self.cfg.tail)
+        self._stats_cal = Conformal(_floats(cal, "stats_scores", where), self.cfg.tail)
         self._bank = unit_rows(bank)
         self._input = self._sess.get_inputs()[0].name
         outs = self._sess.get_outputs()
@@ -296,7 +314,7 @@ class FeatureOodDetector:
             raise ModelLoadError(
                 f"{where}: the backbone gives {dim} features, the bank has {self._bank.shape[1]}"
             )
-        self._conformal = ConformalCusum(np.zeros(1), self.cfg)  # the detector's state
+        self._detector = MartingaleDetector(self.cfg)
         self.digest = str(spec["sha256"])
 
     @classmethod
@@ -312,7 +330,7 @@ class FeatureOodDetector:
         return cls(models_dir, ood_config(options, FEATURE_OOD_CONFIG), component, model_set)
 
     def reset(self) -> None:
-        self._conformal.reset()
+        self._detector.reset()
 
     def features(self, frame: Any) -> np.ndarray:
         """The backbone's pooled features of ``frame`` (1 x D)."""
@@ -334,8 +352,10 @@ class FeatureOodDetector:
 
     def update(self, frame: Any) -> OodStep:
         p = self.p_values(self.scores(frame))
-        combined = min(1.0, 2.0 * float(p.min()))
-        st = self._conformal.step_p(np.array([combined]))
+        use = self._use
+        # both: Bonferroni over the two p-values; one alone: its p-value as it is
+        combined = min(1.0, 2.0 * float(p.min())) if use is None else float(p[use])
+        st = self._detector.step_p(np.array([combined]))
         return OodStep(p, st.martingale, st.cusum, st.alarm)
 
     def assess(self, sample: Any, now_s: float) -> Assessment:

@@ -122,39 +122,43 @@ def relative_scores(scores: np.ndarray, complexity: float) -> np.ndarray:
     return out
 
 
-class ConformalCusum:
-    """p-values against sorted calibration scores, a martingale per frame, CUSUM or threshold.
+class Conformal:
+    """Inductive conformal p-values of scores against sorted calibration scores (upper tail,
+    or two-sided with ``tail = "two-sided"``)."""
 
-    The state of a stream (S) lives here; :class:`OodDetector` adds the model in front.
-    """
+    __slots__ = ("calibration", "tail")
 
-    __slots__ = ("_s", "calibration", "cfg")
-
-    def __init__(self, calibration: np.ndarray, cfg: OodConfig) -> None:
+    def __init__(self, calibration: np.ndarray, tail: str = "upper") -> None:
         self.calibration = np.sort(np.asarray(calibration, dtype=np.float64).ravel())
-        self.cfg = cfg
-        self._s = 0.0
-
-    def reset(self) -> None:
-        self._s = 0.0
+        self.tail = tail
 
     def p_values(self, scores: np.ndarray) -> np.ndarray:
         cal = self.calibration
         n = len(cal)
         ge = n - np.searchsorted(cal, scores, side="left")  # calibration scores >= s
         upper = (ge + 1.0) / (n + 1.0)
-        if self.cfg.tail == "upper":
+        if self.tail == "upper":
             return upper
         le = np.searchsorted(cal, scores, side="right")  # calibration scores <= s
         lower = (le + 1.0) / (n + 1.0)
         out: np.ndarray = np.minimum(1.0, 2.0 * np.minimum(upper, lower))
         return out
 
-    def step(self, scores: np.ndarray) -> OodStep:
-        return self.step_p(self.p_values(scores))
+
+class MartingaleDetector:
+    """A frame's p-values through the martingale (SMM or power) and the detector (CUSUM on
+    log M, or a threshold on M); the state of a stream (S) lives here."""
+
+    __slots__ = ("_s", "cfg")
+
+    def __init__(self, cfg: OodConfig) -> None:
+        self.cfg = cfg
+        self._s = 0.0
+
+    def reset(self) -> None:
+        self._s = 0.0
 
     def step_p(self, p: np.ndarray) -> OodStep:
-        """One frame's p-values (already computed) through the martingale and detector."""
         cfg = self.cfg
         m = smm(p) if cfg.martingale == "smm" else power_martingale(p, cfg.power_eps)
         if cfg.detector == "cusum":
@@ -168,6 +172,36 @@ class ConformalCusum:
             alarm = m > cfg.threshold
             s_out = 0.0
         return OodStep(p, m, s_out, alarm)
+
+
+class ConformalCusum:
+    """p-values against sorted calibration scores, a martingale per frame, CUSUM or threshold:
+    :class:`Conformal` and :class:`MartingaleDetector` together (:class:`OodDetector` adds
+    the model in front)."""
+
+    __slots__ = ("_conformal", "_detector", "cfg")
+
+    def __init__(self, calibration: np.ndarray, cfg: OodConfig) -> None:
+        self.cfg = cfg
+        self._conformal = Conformal(calibration, cfg.tail)
+        self._detector = MartingaleDetector(cfg)
+
+    @property
+    def calibration(self) -> np.ndarray:
+        return self._conformal.calibration
+
+    def reset(self) -> None:
+        self._detector.reset()
+
+    def p_values(self, scores: np.ndarray) -> np.ndarray:
+        return self._conformal.p_values(scores)
+
+    def step(self, scores: np.ndarray) -> OodStep:
+        return self._detector.step_p(self._conformal.p_values(scores))
+
+    def step_p(self, p: np.ndarray) -> OodStep:
+        """One frame's p-values (already computed) through the martingale and detector."""
+        return self._detector.step_p(p)
 
 
 def preprocess(frame: Any, shape: tuple[int, int]) -> np.ndarray:
