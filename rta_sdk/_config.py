@@ -347,6 +347,17 @@ def _strip_none(value: Any) -> Any:
     return value
 
 
+def did_you_mean(value: object, choices: Sequence[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``choices`` to a mistyped string (difflib's
+    ratio at least 0.6), else ""."""
+    if not isinstance(value, str) or not choices:
+        return ""
+    import difflib
+
+    close = difflib.get_close_matches(value, list(choices), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 T = TypeVar("T")
 
 
@@ -370,7 +381,8 @@ def _convert(tp: Any, value: Any, path: str, errors: list[str]) -> Any:
     if origin is Literal:
         allowed = get_args(tp)
         if value not in allowed:
-            errors.append(f"{path}: {value!r} is not allowed; allowed values: {list(allowed)}")
+            errors.append(f"{path}: {value!r} is not allowed; allowed values: {list(allowed)}"
+                          f"{did_you_mean(value, [a for a in allowed if isinstance(a, str)])}")
         return value
     if origin is list:
         (item,) = get_args(tp)
@@ -418,7 +430,8 @@ def _build(cls: type[T], data: Any, path: str, errors: list[str]) -> T:
     unknown = sorted(set(data) - set(fields))
     for key in unknown:
         p = f"{path}.{key}" if path else key
-        errors.append(f"{p}: unknown key; allowed names: {sorted(fields)}")
+        errors.append(f"{p}: unknown key; allowed names: {sorted(fields)}"
+                      f"{did_you_mean(key, list(fields))}")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         p = f"{path}.{name}" if path else name
@@ -650,6 +663,7 @@ def config_from_mapping(data: Mapping[str, Any], schema: FeatureSchema | None = 
         # checked beside the build errors: every problem is reported at once
         errors.append(
             f"strategy: {strategy!r} is not allowed; allowed values: {list(STRATEGY_TABLE)}"
+            f"{did_you_mean(strategy, list(STRATEGY_TABLE))}"
         )
     if not errors:
         sch = schema or av_schema()

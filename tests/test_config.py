@@ -33,6 +33,29 @@ def test_unknown_key_names_path_and_allowed() -> None:
     assert p.startswith("reward.a4: unknown key; allowed names: ['a1', 'a2', 'a3', 'max_switches']")
 
 
+@pytest.mark.parametrize(("data", "hint"), [
+    ({"switching": {"warmup": 1.0}}, "switching.warmup: unknown key; allowed names: "),
+    ({"envelope": {"checks": ["rsss"]}}, "envelope.checks[0]: 'rsss' is not allowed"),
+    ({"envelope": {"return_rule": "clearhold"}}, "envelope.return_rule: 'clearhold'"),
+    ({"strategy": "dynamic-simplx"}, "strategy: 'dynamic-simplx' is not allowed"),
+])
+def test_a_near_miss_gets_a_did_you_mean(data: dict, hint: str) -> None:
+    with pytest.raises(ConfigError) as ei:
+        config_from_mapping(data)
+    (p,) = ei.value.problems
+    assert p.startswith(hint)
+    close = {"warmup": "warmup_s", "rsss": "rss", "clearhold": "clear-hold",
+             "dynamic-simplx": "dynamic-simplex"}
+    miss = next(k for k in close if repr(k) in p or f".{k}:" in p)
+    assert p.endswith(f"; did you mean {close[miss]!r}?"), p
+
+
+def test_no_did_you_mean_without_a_close_name() -> None:
+    with pytest.raises(ConfigError) as ei:
+        config_from_mapping({"reward": {"a4": 1.0}, "strategy": "fancy"})
+    assert all("did you mean" not in p for p in ei.value.problems), ei.value.problems
+
+
 def test_bad_literal_lists_allowed_values() -> None:
     with pytest.raises(ConfigError) as ei:
         config_from_mapping({"strategy": "fancy"})

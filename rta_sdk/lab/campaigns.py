@@ -28,6 +28,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Generic, TypeVar, cast
 
+from .._config import did_you_mean
 from .._errors import ConfigError, require_extra
 from .._tasks import Executor, TaskResult
 
@@ -527,7 +528,8 @@ def make_executor(
         return LocalExecutor(workers, max_attempts)
     if kind == "ray":
         return RayExecutor(workers, address, max_attempts)
-    raise ConfigError(f"executor: {kind!r} is not allowed; allowed values: {list(KINDS)}")
+    raise ConfigError(f"executor: {kind!r} is not allowed; allowed values: {list(KINDS)}"
+                      f"{did_you_mean(kind, list(KINDS))}")
 
 
 def add_executor_arguments(
