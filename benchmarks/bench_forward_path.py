@@ -19,6 +19,7 @@ import json
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).parent))
 import numpy as np
@@ -95,6 +96,22 @@ def planning_case(n: int, planning: bool) -> dict[str, float]:
     return summary_us(ns)
 
 
+def walk_only(run: Any, cfg: dict, n: int) -> dict[str, float]:
+    """``run`` with every record through :func:`json_safe` first (the C encoder refuses)."""
+    import rta_sdk._records as records_mod
+
+    fast = records_mod._STRICT
+
+    def refuse(obj: object) -> str:
+        raise TypeError("the walk alone")
+
+    records_mod._STRICT = refuse
+    try:
+        return dict(run(cfg, n, records="interval"))
+    finally:
+        records_mod._STRICT = fast
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20000)
@@ -115,6 +132,8 @@ def main() -> None:
          lambda: run_case(compiled, args.n)),
         ("ONNX graph, compiled evaluator, records on (interval flush), every step an event",
          lambda: run_case(compiled, args.n, records="interval")),
+        ("the same, records encoded by the json_safe walk alone (the baseline before the C "
+         "encoder's fast path)", lambda: walk_only(run_case, compiled, args.n)),
     ]
     per: dict[str, list[dict[str, float]]] = {name: [] for name, _ in cases}
     for _ in range(args.reps):
