@@ -193,3 +193,17 @@ def test_ros2_number_access_on_the_output_type_and_a_bad_path() -> None:
     out = c.with_numbers(body, ["linear.x"], [1.25])
     assert m.deserialize(out, m.TWIST).linear.x == 1.25
     assert m.deserialize(out, m.TWIST).angular.z == 0.5
+
+
+def test_the_lock_is_never_smoothed_even_with_all_switches(tmp_path: Path) -> None:
+    r = SmoothRig(tmp_path, '[lock]\nkey = "rta/operator/lock"\n'
+                  + SMOOTH.replace("window_s = 2.0", 'window_s = 2.0\nswitches = "all"'))
+    r.run_until(in_charge("performant"))
+    for _ in range(100):
+        r.round()
+    assert r.out[-1]["command"]["accel_mps2"] == 1.0
+    r.core.offer_lock(json.dumps({"v": 1, "seq": 1, "locked": True}).encode())
+    out = r.out[-1]
+    assert out["controller"] == "safety" and out["trigger"] == "lock"
+    assert out["command"]["accel_mps2"] == -2.0 and "raw_command" not in out
+    assert r.round()["command"]["accel_mps2"] == -2.0

@@ -655,7 +655,8 @@ class BridgeCore(AdapterLoop):
         go out raw."""
         sm, t = self._smooth, now / 1e9
         act = d.control_action
-        emergency = act is not None and act.emergency
+        # an emergency action (the envelope's braking) and the lock (an e-stop) go out raw
+        emergency = (act is not None and act.emergency) or self.locked(now) is not None
         prev, self._out_ctl = self._out_ctl, ctl
         if ctl is None:  # the fallback: never smoothed, and nothing to smooth from after it
             sm.stop()

@@ -10,10 +10,10 @@ until every field has caught up with the raw command, or ``window_s`` after the 
 whichever comes first; then the raw command passes unchanged. Off by default.
 
 What is never smoothed: the fallback payload (a stop); a switch whose decision carries an
-emergency control action (the envelope's braking); with ``switches = "reverse"`` (the
-default) a forward switch (the safety controller's command goes out at once: smoothing it
-would delay a stop). A command without a named field, or with a non-number there, passes
-raw (counted).
+emergency control action (the envelope's braking), or that the lock (an e-stop) forces; with
+``switches = "reverse"`` (the default) a forward switch (the safety controller's command goes
+out at once: smoothing it would delay a stop). A command without a named field, or with a
+non-number there, passes raw (counted).
 
 The tracker of one number, with rate bound R and rate-change bound A, at time t after the
 last output y with rate v, towards the raw value x:
